@@ -63,6 +63,13 @@ class Block:
     def reset(self) -> None:
         """Return to the initial state (memoryless blocks do nothing)."""
 
+    def initial_outputs(self) -> np.ndarray:
+        """Outputs before the first :meth:`step`: what a delayed (Jacobi) connection carries at the start.
+
+        Zeros unless a block knows better (an estimator starts at its prior).
+        """
+        return np.zeros(len(self.outputs))
+
     # -- helpers for users and the master ---------------------------------
     def unit_of(self, signal: str) -> str:
         """Unit string of an input or output (``"1"`` when dimensionless)."""

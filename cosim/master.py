@@ -12,7 +12,9 @@ order on them, and the plant then integrates over ``[t_k, t_k + h]`` with its
 inputs held. The only delay is the sample-and-hold of a sampled controller.
 
 ``jacobi``: every block reads the values its sources had at the previous
-communication point, so each connection adds one step of delay.
+communication point, so each connection adds one step of delay. At the first
+point a Python block's outputs are its ``initial_outputs()`` (zeros unless the
+block defines them).
 
 A block with ``every = N`` runs only at every N-th communication point and
 holds its outputs in between (multi-rate control).
@@ -206,6 +208,8 @@ class Master:
         data = np.full((n_steps + 1, 1 + len(names)), np.nan)
         inputs = {n: np.zeros(len(b.inputs)) for n, b in self._all.items()}
         outputs = {n: np.zeros(len(b.outputs)) for n, b in self._all.items()}
+        for n, blk in self.blocks.items():
+            outputs[n][:] = blk.initial_outputs()  # what Jacobi's delayed connections carry at t0
         previous = {n: np.zeros(len(b.outputs)) for n, b in self._all.items()}
         slices, col = {}, 1
         for n in [self.plant.name, *self._order]:
