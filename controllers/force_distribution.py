@@ -100,6 +100,7 @@ import numpy as np
 
 from controllers.block import Block, SignalError, check_vector
 from controllers.compiled import compile_function
+from controllers.load_estimation import MASS_SIGNAL
 from fmu_plant.paper import FORCE_LIMIT_N, GRAVITY_M_S2, OBJECT_LENGTH_M, OBJECT_MASS_KG
 
 __all__ = [
@@ -123,6 +124,8 @@ MAX_CONTACTS = 4
 #: Block inputs: the desired object motion.
 INPUTS = ("object.phi_d", "object.ddx_d", "object.ddz_d", "object.ddphi_d")
 _INPUT_UNITS = ("rad", "m/s2", "m/s2", "rad/s2")
+#: The optional mass input (kg): the output of the load estimator.
+MASS_INPUT = MASS_SIGNAL
 #: Number of entries of the solver parameter vector ``(phi, xdd, zdd, phidd, m, J)``.
 N_PARAMS = 6
 #: Regularisation of the zero Hessian of the linear index, see _sqp_options.
@@ -797,6 +800,11 @@ class ForceDistribution(Block):
     ----------
     config : ForceDistributionConfig, optional
         Problem and solver settings; the paper defaults if omitted.
+    mass_input : bool, optional
+        Add a fifth input ``object.mass_estimate`` (kg): each step then solves
+        for that mass (and, unless ``config.inertia`` is set, ``J = m L^2 / 12``)
+        instead of :attr:`mass`, e.g. from a
+        :class:`~controllers.load_estimation.LoadEstimator`.
 
     Notes
     -----
@@ -810,7 +818,7 @@ class ForceDistribution(Block):
     name = "force"
     dt = None
 
-    def __init__(self, config: ForceDistributionConfig | None = None) -> None:
+    def __init__(self, config: ForceDistributionConfig | None = None, *, mass_input: bool = False) -> None:
         if config is None:
             config = ForceDistributionConfig()
         if not isinstance(config, ForceDistributionConfig):
@@ -820,9 +828,14 @@ class ForceDistribution(Block):
         self.config = config
         k = config.n_contacts
         self.n_contacts = k
-        self.inputs = INPUTS
+        if not isinstance(mass_input, bool):
+            raise TypeError(f"ForceDistribution: mass_input expected a bool, got {mass_input!r}")
+        self.mass_input = mass_input
+        self.inputs = (*INPUTS, MASS_INPUT) if mass_input else INPUTS
         self.outputs = force_output_names(k)
         self.units = dict(zip(INPUTS, _INPUT_UNITS, strict=True))
+        if mass_input:
+            self.units[MASS_INPUT] = "kg"
         self.units.update({name: "N" for name in self.outputs[:-1]})
         self.units["force.status"] = "1"
         self.problem = _build_problem(config)
@@ -931,12 +944,15 @@ class ForceDistribution(Block):
     def step(self, t: float, u: np.ndarray) -> np.ndarray:
         """Outputs ``[F_x^1, F_z^1, ..., F_z^k, status]`` for inputs ``u`` (reused buffer)."""
         u = np.asarray(u, dtype=float)
-        if u.shape != (4,):
-            raise SignalError(f"force: expected inputs of shape (4,), got {u.shape}")
-        phi, xdd, zdd, phidd = u.tolist()
+        n_in = len(self.inputs)
+        if u.shape != (n_in,):
+            raise SignalError(f"force: expected inputs of shape ({n_in},), got {u.shape}")
+        phi, xdd, zdd, phidd = u[:4].tolist()
         if not (math.isfinite(phi) and math.isfinite(xdd) and math.isfinite(zdd)
                 and math.isfinite(phidd)):
             raise SignalError(f"force: expected finite inputs, got {u}")
+        if self.mass_input:
+            self.mass = float(u[4])  # validated: a SignalError names the mass
         x, status = self._backend.solve((phi, xdd, zdd, phidd, self._mass, self._inertia))
         self.last_status = status
         y = self._y
