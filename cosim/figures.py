@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import animation  # noqa: E402
 
+from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 from cosim.recorder import read_results_csv  # noqa: E402
 
 
@@ -157,6 +158,23 @@ def fig_forces(r: Results, out: Path) -> Path:
     return _save(fig, out / "forces.png")
 
 
+def fig_mass_estimate(r: Results, out: Path) -> Path:
+    """The load-mass estimate against the true and the nominal mass."""
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(r.t, r[MASS_ESTIMATE], lw=1.2, label="estimate")
+    for key, style, label in (("true_mass_kg", "k:", "true (plant)"), ("nominal_mass_kg", "r--", "nominal")):
+        if key in r.meta:
+            ax.axhline(float(r.meta[key]), color=style[0], ls=style[1:], lw=1, label=f"{label} {r.meta[key]:g} kg")
+    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlim(0.0, float(r.t[-1]))
+    ax.set_xlabel("time [s] (linear below 0.1 s)")
+    ax.set_ylabel("load mass [kg]")
+    ax.set_title("load-mass estimate used by the force distribution")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return _save(fig, out / "mass_estimate.png")
+
+
 def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
     n = int(r.meta.get("n_segments", 7))
     delta = float(r.meta.get("delta", 0.06))
@@ -227,6 +245,8 @@ def render_all(directory: Path, with_animation: bool = True) -> list[Path]:
             paths.append(fig_phase(base, out, "conventional controller", "fig10_phase_conventional.png", 10))
     paths.append(fig_object_path(main, out))
     paths.append(fig_forces(main, out))
+    if main.has(MASS_ESTIMATE):
+        paths.append(fig_mass_estimate(main, out))
     if with_animation:
         paths.append(animate(main, directory))
     return paths

@@ -67,6 +67,9 @@ def reach_time(t: np.ndarray, e: np.ndarray, de: np.ndarray, spec: MetricSpec) -
     return float(t[last + 1])
 
 
+MASS_ESTIMATE = "load.object.mass_estimate"
+
+
 def summarize(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[str, float | None]:
     """The run metrics of ``summary.json`` (lengths in m, forces in N, times in s)."""
     t = data[:, 0]
@@ -87,4 +90,6 @@ def summarize(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[
         "max_constraint_drift_m": float(_col(names, data, "plant.constraint.residual").max()),
         "reach_time_s": reach_time(t, e, de, spec),
         "simulated_time_s": float(t[-1] - t[0]),
+        # the load estimator's last value; None when the run has no estimator
+        "mass_estimate_final_kg": float(data[-1, 1 + names.index(MASS_ESTIMATE)]) if MASS_ESTIMATE in names else None,
     }

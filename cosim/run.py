@@ -23,7 +23,7 @@ from cosim.metrics import MetricSpec, summarize
 from cosim.recorder import write_atomic, write_json, write_results_csv
 from cosim.scenario import Scenario, ScenarioError
 
-PLANT, TRAJECTORY, FORCE, CONTROLLER = "plant", "trajectory", "force", "controller"
+PLANT, TRAJECTORY, LOAD, FORCE, CONTROLLER = "plant", "trajectory", "load", "force", "controller"
 
 
 @dataclass
@@ -63,7 +63,7 @@ def wire_by_name(blocks: dict[str, Any], order: list[str]) -> list[Connection]:
     for target, blk in blocks.items():
         for signal in blk.inputs:
             for source in order:
-                if source != target and signal in blocks[source].outputs:
+                if source != target and source in blocks and signal in blocks[source].outputs:
                     connections.append(Connection(f"{source}.{signal}", f"{target}.{signal}"))
                     break
     return connections
@@ -76,17 +76,19 @@ class BlockConfigs:
     trajectory: Any
     force: Any
     gains: Any
+    load: Any  # LoadEstimatorConfig, or None when [load_estimation] is disabled
 
 
 def block_configs(scn: Scenario) -> BlockConfigs:
     """Validate and build the blocks' configurations of ``scn`` (cheap: no code generation).
 
     The one place that reads ``[trajectory]``, ``[force_distribution]`` and
-    ``[controller.gains]`` with the shared values (arms, elements, object length)
-    and checks them against each other.
+    ``[controller.gains]`` and ``[load_estimation]`` with the shared values
+    (arms, elements, object length, nominal mass) and checks them against each other.
     """
     from controllers.dsmc import DsmcGains, paper_gains
     from controllers.force_distribution import ForceDistributionConfig
+    from controllers.load_estimation import LoadEstimatorConfig
     from controllers.trajectory import TrajectoryConfig
 
     d = scn.data
@@ -105,13 +107,25 @@ def block_configs(scn: Scenario) -> BlockConfigs:
     if metrics["arm"] > k or metrics["element"] > n:
         raise ScenarioError(f"metrics.arm/element: expected an element of the {k} x {n} arms, "
                             f"got arm {metrics['arm']} element {metrics['element']}")
-    return BlockConfigs(traj_cfg, force_cfg, gains)
+    load_cfg = None
+    estimation = d["load_estimation"]
+    if estimation["enabled"]:
+        if not estimation["min_mass"] <= force_cfg.mass <= estimation["max_mass"]:
+            raise ScenarioError(
+                f"load_estimation.min_mass, max_mass: expected a range containing force_distribution.mass = "
+                f"{force_cfg.mass} kg (the estimate starts there), got [{estimation['min_mass']}, "
+                f"{estimation['max_mass']}]")
+        load_cfg = in_section("load_estimation", lambda: LoadEstimatorConfig(
+            n_contacts=k, prior_mass=force_cfg.mass, g=force_cfg.g, time_constant=estimation["time_constant"],
+            min_mass=estimation["min_mass"], max_mass=estimation["max_mass"]))
+    return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg)
 
 
 def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None = None) -> Assembly:
     """Build the plant, the Python blocks and their wiring for ``scn``."""
     from controllers.dsmc import ConventionalController, DsmcController
     from controllers.force_distribution import ForceDistribution
+    from controllers.load_estimation import LoadEstimator
     from controllers.trajectory import TrajectoryBlock
 
     d = scn.data
@@ -128,7 +142,7 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
 
     step = float(sim["step"])
     trajectory = in_section("trajectory", lambda: TrajectoryBlock(traj_cfg, dt=step))
-    force = ForceDistribution(force_cfg)
+    force = ForceDistribution(force_cfg, mass_input=configs.load is not None)
     ctrl_cls = DsmcController if kind == "dsmc" else ConventionalController
     ctrl = ctrl_cls(gains, name=CONTROLLER)
 
@@ -136,9 +150,12 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
     params = plant_parameters(scn, traj_cfg, gains)
     path = fmu_path or plant_fmu_path(scn)
     plant = FmuBlock(path, name=PLANT, parameters=params)
-    blocks: dict[str, Block] = {TRAJECTORY: trajectory, FORCE: force, CONTROLLER: ctrl}
+    blocks: dict[str, Block] = {TRAJECTORY: trajectory}
+    if configs.load is not None:
+        blocks[LOAD] = LoadEstimator(configs.load, dt=step)
+    blocks.update({FORCE: force, CONTROLLER: ctrl})
     everything = {PLANT: plant, **blocks}
-    connections = wire_by_name(everything, [PLANT, TRAJECTORY, FORCE, CONTROLLER])
+    connections = wire_by_name(everything, [PLANT, TRAJECTORY, LOAD, FORCE, CONTROLLER])
     master = Master(plant, blocks, connections, step, sim["ordering"],
                     every={CONTROLLER: sim["controller_every"]})
     j, i = metrics["arm"], metrics["element"]
@@ -155,6 +172,7 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
         "f_max": float(force_cfg.f_max),
         "true_mass_kg": float(params.get("object.m", 1.0)),
         "nominal_mass_kg": float(force_cfg.mass),
+        "load_estimation": configs.load is not None,
         "step_s": step, "fmu": str(path),
     }
     return Assembly(master, meta, float(sim["stop"]))

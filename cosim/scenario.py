@@ -85,6 +85,12 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "reach_radius": (_NUM, _range(0, None, strict_lo=True), "a positive radius"),
         "max_drift": (_NUM, _range(0, None, strict_lo=True), "a positive drift bound in m"),
     },
+    "load_estimation": {
+        "enabled": (bool, lambda v: True, "true or false"),
+        "time_constant": (_NUM, _range(0, 10, strict_lo=True), "a filter time constant in (0, 10] s"),
+        "min_mass": (_NUM, _range(0, None, strict_lo=True), "a positive mass in kg"),
+        "max_mass": (_NUM, _range(0, None, strict_lo=True), "a positive mass in kg"),
+    },
     "output": {
         "animation": (bool, lambda v: True, "true or false"),
     },

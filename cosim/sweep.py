@@ -134,6 +134,7 @@ METRICS: dict[str, str] = {
     "simulated_time_s": "s",
     "wall_time_s": "s",
     "real_time_factor": "1",
+    "mass_estimate_final_kg": "kg",
 }
 
 #: Units of the scenario keys that carry one (FMU parameters take theirs from the FMU).

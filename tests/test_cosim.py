@@ -94,6 +94,9 @@ def test_multirate_controller_holds_its_outputs():
         ({"controller": {"type": "pid"}}, r"controller\.type: expected 'dsmc' or 'conventional'"),
         ({"output": {"animation": 1}}, r"output\.animation: expected true or false"),
         ({"sweep": {}}, r"sweep: unknown section"),
+        ({"load_estimation": {"enabled": "yes"}}, r"load_estimation\.enabled: expected true or false"),
+        ({"load_estimation": {"time_constant": 0}}, r"load_estimation\.time_constant: expected a filter time"),
+        ({"load_estimation": {"max_mas": 2.0}}, r"load_estimation\.max_mas: unknown key \(did you mean 'max_mass'"),
     ],
 )
 def test_bad_scenarios_get_one_clear_error(overrides, message):
@@ -108,6 +111,17 @@ def test_delegated_sections_are_validated_by_their_blocks():
         assemble(load(overrides={"controller": {"gains": {"v2": -1.0}}}))
     with pytest.raises(ScenarioError, match=r"\[force_distribution\].*mu"):
         assemble(load(overrides={"force_distribution": {"mu": 0.0}}))
+    with pytest.raises(ScenarioError, match=r"load_estimation\.min_mass, max_mass: .*force_distribution\.mass"):
+        assemble(load(overrides={"load_estimation": {"min_mass": 2.0}}))
+
+
+def test_load_estimation_switch_adds_or_removes_the_load_block():
+    on = assemble(load(overrides={"simulation": {"stop": 0.01}}))
+    off = assemble(load(overrides={"simulation": {"stop": 0.01}, "load_estimation": {"enabled": False}}))
+    assert "load" in on.master.blocks and "load" not in off.master.blocks
+    assert on.master.blocks["force"].inputs[-1] == "object.mass_estimate"
+    assert "object.mass_estimate" not in off.master.blocks["force"].inputs
+    assert on.meta["load_estimation"] and not off.meta["load_estimation"]
 
 
 def test_set_parses_typed_values_and_fmu_names():
@@ -194,8 +208,9 @@ def test_divergence_stops_with_a_message_and_keeps_the_record(tmp_path):
 # -- the paper scenario (acceptance) ---------------------------------------------------
 
 
-def _run(mass: float, controller: str = "dsmc") -> dict:
-    scn = load(overrides={"plant": {"parameters": {"object.m": mass}}, "controller": {"compare_conventional": False}})
+def _run(mass: float, controller: str = "dsmc", estimation: bool = True) -> dict:
+    scn = load(overrides={"plant": {"parameters": {"object.m": mass}}, "controller": {"compare_conventional": False},
+                          "load_estimation": {"enabled": estimation}})
     asm = assemble(scn, controller, plant_fmu_path(scn))
     res = run_assembly(asm, scn, controller, show_progress=False)
     assert res.completed, res.message
@@ -205,12 +220,25 @@ def _run(mass: float, controller: str = "dsmc") -> dict:
 @pytest.mark.slow
 @pytest.mark.parametrize("mass", [0.8, 1.0, 1.4])
 def test_paper_scenario_dsmc_tracks_within_1mm_over_the_mass_range(mass):
+    """The issue's acceptance, with the coordinator still tuned for (and starting at) 1 kg."""
     s = _run(mass)
     assert s["rms_error_cycle2_m"] <= 1e-3
+    assert s["rms_error_cycle2_m"] <= 0.1 * s["rms_error_cycle1_m"]
     assert s["max_abs_force_N"] <= 50.0
     assert s["max_constraint_drift_m"] <= 1e-8
-    if mass == 1.0:
-        assert s["rms_error_cycle2_m"] <= 0.1 * s["rms_error_cycle1_m"]
+    # The trapezoidal force integral alone would give (h^2 / 12) m |a''| / g < 1e-9 kg here; the sampled
+    # controller's force steps leave more (about 1e-6 kg). The bound is what matters for tracking: the
+    # offset scales with the mass error (0.58 mm per 0.4 kg), so 1e-4 kg leaves < 0.2 um.
+    assert s["mass_estimate_final_kg"] == pytest.approx(mass, abs=1e-4)
+
+
+@pytest.mark.slow
+def test_without_estimation_the_mass_error_is_a_steady_offset_within_1mm():
+    """The paper's law alone (issue 6's sweep criterion): within 1 mm, but the same in both cycles."""
+    s = _run(1.4, estimation=False)
+    assert s["mass_estimate_final_kg"] is None
+    assert s["rms_error_cycle2_m"] <= 1e-3
+    assert s["rms_error_cycle2_m"] >= 0.9 * s["rms_error_cycle1_m"]
 
 
 @pytest.mark.slow
