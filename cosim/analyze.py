@@ -269,7 +269,14 @@ def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, 
         notes.append("The plant is the distributed-mass model (1) while the controller is designed on model (10): "
                      "x_d(t) is not a solution of this closed loop, and the Jacobians are taken there as they are.")
     true_mass = float(plant["parameters"].get("object.m", model.default_parameters()[model.param_index["object.m"]]))
-    if not math.isclose(true_mass, force_base.mass):
+    estimation = d["load_estimation"]
+    solve_mass = true_mass if estimation["enabled"] else force_base.mass
+    if estimation["enabled"]:
+        notes.append(f"Load estimation is on: the forces are distributed for the true load ({true_mass:g} kg), "
+                     "the estimator's fixed point. Its error does not depend on the arms' motion (sum F = m (a + g) "
+                     "holds along any motion), so it adds one decoupled, stable mode at -1/time_constant = "
+                     f"{-1.0 / float(estimation['time_constant']):.3g} 1/s, not included below.")
+    elif not math.isclose(true_mass, force_base.mass):
         notes.append(f"The true load ({true_mass:g} kg) differs from the controller's nominal mass "
                      f"({force_base.mass:g} kg): x_d(t) is not a solution of the closed loop; the Jacobians are "
                      "taken at x_d(t) all the same.")
@@ -286,7 +293,7 @@ def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, 
         fd = ForceDistribution(cfg)
         forces, bad = [], []
         for i in range(n_points):
-            f, status = fd.solve(traj.pose[i, 2], traj.ddpose[i])
+            f, status = fd.solve(traj.pose[i, 2], traj.ddpose[i], mass=solve_mass)
             forces.append(f)
             if status != Status.OPTIMAL:
                 bad.append(float(times[i]))

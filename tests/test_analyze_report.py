@@ -175,3 +175,22 @@ def test_lyapunov_check_along_a_recorded_run(tmp_path) -> None:
     assert all(arm["fraction_condition_21"] == 1.0 for arm in dsmc["arms"])  # nominal load: k_F >= |dH|
     html = (out / "report.html").read_text()
     assert "Lyapunov function along the recorded run" in html and 'data-figure="lyapunov"' in html
+
+
+def test_load_estimation_linearizes_at_the_true_load(tmp_path) -> None:
+    """With estimation the forces are distributed for the true mass, without it for the nominal one."""
+    common = ("--set", "plant.parameters.object.m=1.4", "--set", "analysis.points_per_cycle=4",
+              "--set", "analysis.compare_mu=[]")
+    results = {}
+    for enabled in ("true", "false"):
+        _analyze(tmp_path / enabled, *common, "--set", f"load_estimation.enabled={enabled}")
+        results[enabled] = json.loads((tmp_path / enabled / "stability.json").read_text())["closed_loop"]
+    on, off = results["true"], results["false"]
+    assert any("Load estimation is on" in n and "1.4 kg" in n and "-20 1/s" in n for n in on["notes"])
+    assert not any("differs from the controller's nominal mass" in n for n in on["notes"])
+    assert any("differs from the controller's nominal mass (1 kg)" in n for n in off["notes"])
+    assert not any("Load estimation" in n for n in off["notes"])
+    # the squeeze the friction cones need scales with the mass the forces are distributed for
+    fx_on, fx_off = on["cases"][0]["max_abs_F_d_x_N"], off["cases"][0]["max_abs_F_d_x_N"]
+    assert fx_on / fx_off == pytest.approx(1.4, rel=1e-6)
+    assert all(c["on_solution"] for c in on["cases"]) and not any(c["on_solution"] for c in off["cases"])
