@@ -14,28 +14,41 @@ cause: the coordinator uses the estimated mass instead of the nominal one.
 Method
 ------
 The object is a rigid body, so the resultant of the forces the arms exert on
-it satisfies ``sum_j F^j = m (a + g e_z)`` whatever the arms do. Over one
-communication step ``[t_{k-1}, t_k]`` this reads, with the trapezoidal rule
-for the force integral::
+it satisfies ``R = sum_j F^j = m (a + g e_z)`` whatever the arms do. Over one
+communication step ``[t_{k-1}, t_k]`` with ``h = t_k - t_{k-1}``::
 
-    y_k   = (t_k - t_{k-1}) (R_k + R_{k-1}) / 2,    R = sum_j F^j   (N s)
-    phi_k = v_k - v_{k-1} + g (t_k - t_{k-1}) e_z                  (m/s)
-    y_k   = m phi_k + O(dt^3 |R''|)
+    phi_k = v_k - v_{k-1} + g h e_z        (m/s)
+    y_k   = h R_k                          (N s)
+    y_k   = m phi_k + m (h a(t_k) - integral of a over the step)
+
+``R_k`` is read at ``t_k`` from the plant's outputs at the end of the step,
+under the torques held over it: the right-end rectangle rule of the step's own
+force integral. Inside a step ``a`` is smooth, so the error term is at most
+``m (h^2 / 2) max|da/dt|`` however the torques jump at the sample points. (A
+trapezoid would pair the step with ``R_{k-1}``, read under the previous
+torques: a first-order error at every torque update that a multi-rate
+controller makes large.)
 
 ``y`` and ``phi`` pass through the same first-order low-pass filter (time
-constant ``tau``, exact discretization ``beta = 1 - exp(-dt / tau)``), and the
+constant ``tau``, exact discretization ``beta = 1 - exp(-h / tau)``), and the
 estimate is the least-squares ratio of the filtered vectors::
 
     m_hat = (phi_f . y_f) / (phi_f . phi_f),   clipped to [min_mass, max_mass]
 
-The filters start at ``phi_f = g dt e_z`` and ``y_f = m_prior phi_f``, so the
-estimate starts at the prior (the coordinator's nominal mass) and, for a load
-at rest, moves to ``m`` as ``m + (m_prior - m)(1 - beta)^k``. While the
-object is held, ``phi_f`` is close to ``g dt e_z``: gravity is the excitation,
-so the estimate needs no persistently exciting motion. Near free fall
-(``|phi_f| < 1 %`` of ``g dt``) the ratio is ill-conditioned and the estimate
-is held. The only model assumption is the rigid object; the measured signals
-are the object's velocity and the tip forces (force sensors at the grippers).
+The filter's weights are positive and sum to at most 1, so after the prior has
+decayed ``|m_hat - m| <= m (h / 2) max|da/dt| / (g - max|a|)``: first order in
+``h``: 3.7e-6 kg for 1.4 kg on the paper's ellipse at 1 ms (the closed loop's own
+within-step jerk adds to it: up to 4e-5 kg measured in the paper scenario).
+
+The filters start, on the first interval ``h_0``, at ``phi_f = g h_0 e_z`` and
+``y_f = m_prior phi_f``, so the estimate starts at the prior (the
+coordinator's nominal mass) and, for a load at rest, moves to ``m`` as
+``m + (m_prior - m)(1 - beta)^k``. While the object is held, ``phi_f`` is close
+to ``g h e_z``: gravity is the excitation, so the estimate needs no persistently
+exciting motion. Near free fall (``|phi_f| < 1 %`` of ``g h``) the ratio is
+ill-conditioned and the estimate is held. The only model assumption is the
+rigid object; the measured signals are the object's velocity and the tip forces
+(force sensors at the grippers).
 """
 
 from __future__ import annotations
@@ -50,7 +63,8 @@ import numpy as np
 from controllers.block import Block, SignalError
 from fmu_plant.paper import GRAVITY_M_S2, OBJECT_MASS_KG
 
-__all__ = ["LoadEstimationError", "LoadEstimatorConfig", "LoadEstimator", "MASS_SIGNAL"]
+__all__ = ["LoadEstimationError", "LoadEstimatorConfig", "LoadEstimator", "MASS_SIGNAL", "FREE_FALL_FRACTION",
+           "input_names"]
 
 #: The estimator's output and the force distribution's optional mass input.
 MASS_SIGNAL = "object.mass_estimate"
@@ -144,8 +158,8 @@ class LoadEstimator(Block):
     ----------
     config : LoadEstimatorConfig
     dt : float
-        The nominal communication step (s). The update uses the actual time
-        between calls, which must increase.
+        The block's rate for the master: the nominal communication step (s).
+        The update itself uses the actual time between calls, which must increase.
     """
 
     name = "load"
@@ -166,8 +180,8 @@ class LoadEstimator(Block):
         """Back to the prior; the next call only stores its inputs."""
         self._t_prev: float | None = None
         self._started = False
-        # previous velocity and force resultant; filtered regressor phi_f and data y_f
-        self._vx = self._vz = self._rx = self._rz = 0.0
+        # previous velocity; filtered regressor phi_f and data y_f
+        self._vx = self._vz = 0.0
         self._phx = self._phz = self._yx = self._yz = 0.0
         self.estimate = self.config.prior_mass
 
@@ -200,13 +214,13 @@ class LoadEstimator(Block):
             beta = -math.expm1(-h / cfg.time_constant)
             self._phx += beta * (vx - self._vx - self._phx)
             self._phz += beta * (vz - self._vz + g_h - self._phz)
-            self._yx += beta * (0.5 * h * (rx + self._rx) - self._yx)
-            self._yz += beta * (0.5 * h * (rz + self._rz) - self._yz)
+            self._yx += beta * (h * rx - self._yx)
+            self._yz += beta * (h * rz - self._yz)
             excitation = self._phx * self._phx + self._phz * self._phz
             if excitation > (FREE_FALL_FRACTION * g_h) ** 2:
                 ratio = (self._phx * self._yx + self._phz * self._yz) / excitation
                 self.estimate = min(max(ratio, cfg.min_mass), cfg.max_mass)
         self._t_prev = float(t)
-        self._vx, self._vz, self._rx, self._rz = vx, vz, rx, rz
+        self._vx, self._vz = vx, vz
         self._y[0] = self.estimate
         return self._y

@@ -44,39 +44,50 @@ def test_load_at_rest_converges_as_the_closed_form(prior, mass):
         assert got == pytest.approx(mass + (prior - mass) * (1 - beta) ** k, rel=1e-12, abs=1e-13)
 
 
-def _ellipse(t: float, a: float, b: float, w: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Velocity, acceleration and 4th derivative of position of x = a sin wt, z = b cos wt."""
-    vel = np.array([a * w * math.cos(w * t), -b * w * math.sin(w * t)])
-    acc = np.array([-a * w * w * math.sin(w * t), -b * w * w * math.cos(w * t)])
-    return vel, acc, w**2 * w**2 * np.array([a * math.sin(w * t), b * math.cos(w * t)])
+def _moving_load_worst_error(h: float, jumps: float) -> tuple[float, float]:
+    """Largest |m_hat - m| over 3 s of a fast ellipse, and the bound of the module docstring.
 
-
-@pytest.mark.parametrize("h", [1e-3, 4e-3])
-def test_moving_load_error_within_the_trapezoidal_bound(h):
-    """A rigid object on a fast ellipse, held with a time-varying squeeze.
-
-    y_k - m phi_k is the trapezoidal rule's error on the force integral,
-    -(h^3 / 12) m a''(xi) per step; the filter (unit DC gain, positive
-    impulse response) keeps that bound, and |m_hat - m| = |phi_f . (y_f - m phi_f)| / |phi_f|^2
-    <= (h^2 / 12) m max|a''| / (g - max|a|) once the prior has decayed.
+    Inside each step the acceleration is the smooth ellipse's plus a constant
+    offset ``d_k`` drawn per step (|d_k| <= ``jumps``): the force resultant
+    jumps at every sample, as under a sampled controller. The arms hold the
+    object with a time-varying squeeze, which cancels in the resultant.
     """
     mass, prior, tau = 1.3, 1.0, 0.02
     a, b, w = 0.1, 0.05, 6.0
     est = LoadEstimator(LoadEstimatorConfig(prior_mass=prior, time_constant=tau), dt=h)
-    max_a, max_a4 = w * w * max(a, b), w**4 * max(a, b)
-    bound = h * h / 12 * mass * max_a4 / (G - max_a)
-    worst = 0.0
-    n = int(round(3.0 / h))
-    for k in range(n + 1):
+    rng = np.random.default_rng(7)
+    max_jerk, max_acc = w**3 * max(a, b), w * w * max(a, b) + jumps
+    beta = -math.expm1(-h / tau)
+    worst_ratio, worst = 0.0, 0.0
+    offset_v = np.zeros(2)  # velocity gained from the offsets so far
+    for k in range(int(round(3.0 / h)) + 1):
         t = k * h
-        vel, acc, _ = _ellipse(t, a, b, w)
+        d = rng.uniform(-jumps, jumps, 2) if k else np.zeros(2)
+        offset_v += h * d
+        vel = np.array([a * w * math.cos(w * t), -b * w * math.sin(w * t)]) + offset_v
+        acc = np.array([-a * w * w * math.sin(w * t), -b * w * w * math.cos(w * t)]) + d  # at t_k^-
         total = mass * (acc + np.array([0.0, G]))
         squeeze = np.array([5.0 * math.cos(3 * t), 1.0])
         m_hat = est.step(t, _inputs(vel, [total / 2 + squeeze, total / 2 - squeeze]))[0]
-        if t > 20 * tau:  # prior decayed below exp(-20) |m - m_prior| g h / |phi_f|
+        if k == 0:
+            continue
+        # per-step error <= m (h^2/2) max|a'|, kept by the filter; the prior's share decays as (1 - beta)^k;
+        # |phi_f| >= h (g - max|a|)
+        bound = (mass * h / 2 * max_jerk + abs(prior - mass) * G * (1 - beta) ** (k - 1)) / (G - max_acc)
+        worst_ratio = max(worst_ratio, abs(m_hat - mass) / bound)
+        if t > 20 * tau:
             worst = max(worst, abs(m_hat - mass))
-    assert worst <= bound
-    assert worst > 1e-3 * bound  # the bound is tight enough to mean something
+    return worst, worst_ratio
+
+
+@pytest.mark.parametrize("jumps", [0.0, 2.0])
+def test_moving_load_error_within_the_first_order_bound(jumps):
+    """|m_hat - m| stays within the docstring's bound at every step, jumps or not, and scales with h."""
+    fine, ratio_fine = _moving_load_worst_error(1e-3, jumps)
+    coarse, ratio_coarse = _moving_load_worst_error(4e-3, jumps)
+    assert ratio_fine <= 1.0 and ratio_coarse <= 1.0
+    assert coarse / fine == pytest.approx(4.0, rel=0.1)  # first order: 4x the step, 4x the error
+    assert ratio_fine > 0.2  # the bound is tight enough to mean something
 
 
 def test_estimate_is_clipped_and_held_in_free_fall():
@@ -93,22 +104,22 @@ def test_estimate_is_clipped_and_held_in_free_fall():
     for k in range(200):
         est.step(k * h, pulling)
     assert est.estimate == 0.5
-    # free fall after a held phase: no force, v_z drops by g h per step -> regressor -> 0, estimate held
-    est = LoadEstimator(LoadEstimatorConfig(time_constant=0.01), dt=h)
+    # free fall after a held phase: no force, v_z drops by g h per step -> the regressor decays to 0 with the
+    # filter, y_f = m phi_f all the way down (the release is exact with the held-force rule)
+    tau = 0.01
+    est = LoadEstimator(LoadEstimatorConfig(time_constant=tau), dt=h)
     held = _inputs((0.0, 0.0), [[0.0, 0.6 * G], [0.0, 0.6 * G]])
     for k in range(300):
         est.step(k * h, held)
-    before = est.estimate
-    assert before == pytest.approx(1.2, rel=1e-6)
-    held_at = None
-    for k in range(300, 1500):
-        est.step(k * h, _inputs((0.0, -G * (k - 299) * h), np.zeros((2, 2))))
-        if held_at is None and est._phx**2 + est._phz**2 < (FREE_FALL_FRACTION * G * h) ** 2:
-            held_at = (k, est.estimate)
-    assert held_at is not None and held_at[0] < 1400  # the regressor decays with the filter: ~5 tau
-    # once the regressor is gone the estimate is frozen (the force step at the release moved it a little:
-    # the trapezoid straddles the jump)
-    assert est.estimate == held_at[1] and abs(est.estimate - before) < 0.1
+    assert est.estimate == pytest.approx(1.2, rel=1e-9)
+    beta = -math.expm1(-h / tau)
+    frozen_after = math.ceil(math.log(FREE_FALL_FRACTION) / math.log(1 - beta))  # |phi_f| = g h (1 - beta)^n
+    estimates = []
+    for k in range(300, 600):
+        estimates.append(est.step(k * h, _inputs((0.0, -G * (k - 299) * h), np.zeros((2, 2))))[0])
+        below = est._phx**2 + est._phz**2 < (FREE_FALL_FRACTION * G * h) ** 2
+        assert below == (k - 299 >= frozen_after)
+    assert estimates == pytest.approx([1.2] * len(estimates), rel=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -151,6 +162,7 @@ def test_force_distribution_solves_for_the_mass_input():
     reference, status = ForceDistribution(cfg).solve(demand[0], demand[1:], mass=1.4)
     np.testing.assert_allclose(y[:-1], reference.ravel(), atol=1e-9)
     assert y[-1] == float(status) == 0.0
+    assert fd.mass == cfg.mass  # the input is per step; the configured mass stays
     # the vertical sum carries the input mass: sum F_z = m (zdd + g)
     assert y[1] + y[3] == pytest.approx(1.4 * (demand[2] + cfg.g), abs=1e-9)
     with pytest.raises(SignalError, match="mass expected a finite number > 0"):
