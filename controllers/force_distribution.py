@@ -951,9 +951,11 @@ class ForceDistribution(Block):
         if not (math.isfinite(phi) and math.isfinite(xdd) and math.isfinite(zdd)
                 and math.isfinite(phidd)):
             raise SignalError(f"force: expected finite inputs, got {u}")
-        if self.mass_input:
-            self.mass = float(u[4])  # validated: a SignalError names the mass
-        x, status = self._backend.solve((phi, xdd, zdd, phidd, self._mass, self._inertia))
+        mass, inertia = self._mass, self._inertia
+        if self.mass_input:  # this step only: :attr:`mass` keeps the configured value
+            mass = self._check_mass(u[4])
+            inertia = self.config.inertia_for(mass)
+        x, status = self._backend.solve((phi, xdd, zdd, phidd, mass, inertia))
         self.last_status = status
         y = self._y
         y[:-1] = x

@@ -270,12 +270,16 @@ def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, 
                      "x_d(t) is not a solution of this closed loop, and the Jacobians are taken there as they are.")
     true_mass = float(plant["parameters"].get("object.m", model.default_parameters()[model.param_index["object.m"]]))
     estimation = d["load_estimation"]
-    solve_mass = true_mass if estimation["enabled"] else force_base.mass
+    solve_mass = force_base.mass
     if estimation["enabled"]:
-        notes.append(f"Load estimation is on: the forces are distributed for the true load ({true_mass:g} kg), "
-                     "the estimator's fixed point. Its error does not depend on the arms' motion (sum F = m (a + g) "
-                     "holds along any motion), so it adds one decoupled, stable mode at -1/time_constant = "
-                     f"{-1.0 / float(estimation['time_constant']):.3g} 1/s, not included below.")
+        solve_mass = min(max(true_mass, float(estimation["min_mass"])), float(estimation["max_mass"]))
+        clipped = "" if solve_mass == true_mass else (
+            f" clipped to load_estimation's [min_mass, max_mass]: the true load is {true_mass:g} kg")
+        notes.append(f"Load estimation is on: the forces are distributed for {solve_mass:g} kg, the estimator's "
+                     f"fixed point{clipped}. Near it the estimator's error is driven by the arms' motion only "
+                     "through its quadrature error (sum F = m (a + g) holds along any motion) and feeds the arms one "
+                     "way, so its filter modes, at -1/time_constant = "
+                     f"{-1.0 / float(estimation['time_constant']):.3g} 1/s, separate from those below.")
     elif not math.isclose(true_mass, force_base.mass):
         notes.append(f"The true load ({true_mass:g} kg) differs from the controller's nominal mass "
                      f"({force_base.mass:g} kg): x_d(t) is not a solution of the closed loop; the Jacobians are "

@@ -208,8 +208,6 @@ class Master:
         data = np.full((n_steps + 1, 1 + len(names)), np.nan)
         inputs = {n: np.zeros(len(b.inputs)) for n, b in self._all.items()}
         outputs = {n: np.zeros(len(b.outputs)) for n, b in self._all.items()}
-        for n, blk in self.blocks.items():
-            outputs[n][:] = blk.initial_outputs()  # what Jacobi's delayed connections carry at t0
         previous = {n: np.zeros(len(b.outputs)) for n, b in self._all.items()}
         slices, col = {}, 1
         for n in [self.plant.name, *self._order]:
@@ -219,8 +217,12 @@ class Master:
         jacobi = self.ordering == "jacobi"
         every = {n: self.every.get(n, 1) for n in self._order}
         plant, h = self.plant, self.step
-        for blk in self.blocks.values():
+        for n, blk in self.blocks.items():
             blk.reset()
+            start = np.asarray(blk.initial_outputs(), dtype=float)  # what Jacobi's delayed connections carry at t0
+            if start.shape != outputs[n].shape:
+                raise WiringError(f"{n}.initial_outputs(): expected shape {outputs[n].shape}, got {start.shape}")
+            outputs[n][:] = start
         message, completed, k, n_rows = "completed", True, 0, 0
         started = time.perf_counter()
         try:

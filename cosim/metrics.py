@@ -7,6 +7,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.load_estimation import MASS_SIGNAL, LoadEstimator
+
+#: The recorded load-mass estimate (present when [load_estimation] is enabled).
+MASS_ESTIMATE = f"{LoadEstimator.name}.{MASS_SIGNAL}"
+
 
 @dataclass(frozen=True)
 class MetricSpec:
@@ -65,9 +70,6 @@ def reach_time(t: np.ndarray, e: np.ndarray, de: np.ndarray, spec: MetricSpec) -
     if last == len(t) - 1:
         return None
     return float(t[last + 1])
-
-
-MASS_ESTIMATE = "load.object.mass_estimate"
 
 
 def summarize(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[str, float | None]:

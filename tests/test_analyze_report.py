@@ -186,7 +186,7 @@ def test_load_estimation_linearizes_at_the_true_load(tmp_path) -> None:
         _analyze(tmp_path / enabled, *common, "--set", f"load_estimation.enabled={enabled}")
         results[enabled] = json.loads((tmp_path / enabled / "stability.json").read_text())["closed_loop"]
     on, off = results["true"], results["false"]
-    assert any("Load estimation is on" in n and "1.4 kg" in n and "-20 1/s" in n for n in on["notes"])
+    assert any("Load estimation is on" in n and "for 1.4 kg" in n and "-20 1/s" in n for n in on["notes"])
     assert not any("differs from the controller's nominal mass" in n for n in on["notes"])
     assert any("differs from the controller's nominal mass (1 kg)" in n for n in off["notes"])
     assert not any("Load estimation" in n for n in off["notes"])

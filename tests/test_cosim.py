@@ -78,6 +78,49 @@ def test_multirate_controller_holds_its_outputs():
     assert np.all(torque[0:4] == torque[0]) and torque[4] != torque[3]
 
 
+def test_load_estimate_holds_under_a_multirate_controller():
+    """Torques held over 4 steps make the forces jump every 4th sample; the estimate must not care.
+
+    The held-force rule pairs each step with the force under that step's torques (a trapezoid,
+    which straddles the jumps, was off by 7e-4 kg here). 1e-4 kg: see the acceptance test below.
+    """
+    scn = load(overrides={"simulation": {"stop": 3.0, "controller_every": 4},
+                          "plant": {"parameters": {"object.m": 1.4}}, "controller": {"compare_conventional": False}})
+    res = assemble(scn).master.run(3.0)
+    assert res.completed, res.message
+    late = res.data[:, 0] > 1.0
+    assert np.abs(res.column("load.object.mass_estimate")[late] - 1.4).max() < 1e-4
+
+
+class _Stateful(Block):
+    name = "stateful"
+    inputs = ()
+    outputs = ("y[1]", "y[2]")
+
+    def __init__(self, start: list[float]) -> None:
+        self.units, self.start, self.value = {}, start, [9.0]
+
+    def reset(self) -> None:
+        self.value = list(self.start)
+
+    def initial_outputs(self) -> np.ndarray:
+        return np.array(self.value)
+
+    def step(self, t, u):
+        return np.array([t, t])[: len(self.value)]
+
+
+def test_initial_outputs_are_read_after_reset_and_checked(small_assembly):
+    scn, asm = small_assembly
+    m = asm.master
+    # before reset() the block's value has the wrong shape: the run only succeeds if reset() comes first
+    good = Master(m.plant, {**m.blocks, "stateful": _Stateful([1.0, 2.0])}, m.connections, m.step, "jacobi")
+    assert good.run(0.002).completed
+    bad = Master(m.plant, {**m.blocks, "stateful": _Stateful([1.0])}, m.connections, m.step, "jacobi")
+    with pytest.raises(WiringError, match=r"stateful\.initial_outputs\(\): expected shape \(2,\), got \(1,\)"):
+        bad.run(0.002)
+
+
 # -- scenario validation -------------------------------------------------------------
 
 
@@ -226,9 +269,9 @@ def test_paper_scenario_dsmc_tracks_within_1mm_over_the_mass_range(mass):
     assert s["rms_error_cycle2_m"] <= 0.1 * s["rms_error_cycle1_m"]
     assert s["max_abs_force_N"] <= 50.0
     assert s["max_constraint_drift_m"] <= 1e-8
-    # The trapezoidal force integral alone would give (h^2 / 12) m |a''| / g < 1e-9 kg here; the sampled
-    # controller's force steps leave more (about 1e-6 kg). The bound is what matters for tracking: the
-    # offset scales with the mass error (0.58 mm per 0.4 kg), so 1e-4 kg leaves < 0.2 um.
+    # The estimator's bound on the ideal ellipse is (h / 2) m max|a'| / (g - max|a|) < 4e-6 kg; the closed
+    # loop's within-step jerk adds to it (up to 4e-5 kg after 1 s). 1e-4 kg is what matters for tracking:
+    # the offset scales with the mass error (0.58 mm per 0.4 kg), so 1e-4 kg leaves < 0.2 um.
     assert s["mass_estimate_final_kg"] == pytest.approx(mass, abs=1e-4)
 
 
