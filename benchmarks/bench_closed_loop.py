@@ -1,7 +1,8 @@
 """Real-time factor of the closed-loop paper scenario, and where the time goes.
 
 Runs the paper scenario (DSMC, 1 ms communication step, force distribution
-every step) and prints the real-time factor (median of repeats), then the cost
+every step) and prints the real-time factor (median of repeats), the same with
+load estimation off (runs interleaved, so the ratio is fair on a shared machine), then the cost
 per communication step of each part, measured in the same process:
 the plant (set inputs + doStep + get outputs through fmpy), each Python
 block's step, and the master's own bookkeeping (the rest).
@@ -31,20 +32,27 @@ def main() -> None:
     args = ap.parse_args()
 
     scn = load(overrides={"controller": {"compare_conventional": False}})
+    without = load(overrides={"controller": {"compare_conventional": False}, "load_estimation": {"enabled": False}})
     fmu = plant_fmu_path(scn)
     stop = float(scn.data["simulation"]["stop"])
-    walls = []
-    for _ in range(args.repeats):
-        asm = assemble(scn, fmu_path=fmu)
-        t0 = time.perf_counter()
-        res = asm.master.run(stop)
-        walls.append(time.perf_counter() - t0)
-        assert res.completed, res.message
-    wall = statistics.median(walls)
+    walls: list[float] = []
+    walls_without: list[float] = []
+    for _ in range(args.repeats):  # interleaved, so both see the same machine load
+        for scenario, into in ((scn, walls), (without, walls_without)):
+            asm = assemble(scenario, fmu_path=fmu)
+            t0 = time.perf_counter()
+            res = asm.master.run(stop)
+            into.append(time.perf_counter() - t0)
+            assert res.completed, res.message
+    asm = assemble(scn, fmu_path=fmu)
+    res = asm.master.run(stop)
+    wall, wall_without = statistics.median(walls), statistics.median(walls_without)
     n_steps = res.steps
     print(f"closed-loop paper scenario: {stop:.3f} s simulated, {n_steps} steps of 1 ms")
     print(f"  wall time (median of {args.repeats}): {wall:.3f} s  -> real-time factor {stop / wall:.1f}x "
           f"({wall / n_steps * 1e6:.1f} us per communication step)")
+    print(f"  without load estimation: {wall_without:.3f} s -> {stop / wall_without:.1f}x; "
+          f"the estimator costs {100 * (wall / wall_without - 1):+.1f} % (interleaved runs)")
 
     # Cost of each part per communication step, on recorded inputs.
     asm = assemble(scn, fmu_path=fmu)
