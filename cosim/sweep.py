@@ -1049,11 +1049,15 @@ def _collect(result: Any, p: Point) -> dict[str, Any]:
 _PANELS = [
     ("rms_error_cycle1_m", "RMS error, 1st cycle [mm]", 1e3, "error"),
     ("rms_error_cycle2_m", "RMS error, 2nd cycle [mm]", 1e3, "error"),
+    ("cycle2_over_cycle1", "2nd cycle / 1st cycle", 1.0, "ratio"),
     ("max_abs_force_N", "max |F| [N]", 1.0, "force"),
     ("max_constraint_drift_m", "max constraint drift [m]", 1.0, "log"),
     ("reach_time_s", "reach time [s]", 1.0, ""),
+    ("mass_estimate_final_kg", "final load-mass estimate [kg]", 1.0, "mass"),
     ("real_time_factor", "real-time factor", 1.0, ""),
 ]
+#: The reference lines of the error and ratio panels: issue 4's acceptance (1 mm, 10 %).
+_ERROR_LINE_MM, _RATIO_LINE = 1.0, 0.1
 
 
 def _is_number(v: Any) -> bool:
@@ -1065,8 +1069,10 @@ def plot_sweep(out: str | Path) -> Path:
 
     Each metric against the first parameter; one line per combination of the
     other parameters (up to 8, else one scatter); failed and diverged points as
-    marks on the axis. A 1 mm line on the error panels, ``force_distribution.f_max``
-    on the force panel.
+    marks on the axis. A 1 mm line on the error panels, 10 % on the cycle ratio,
+    ``force_distribution.f_max`` on the force panel, the true mass beside the final
+    load-mass estimate when the first key is ``object.m``. Error panels go
+    logarithmic when the values and their reference line span more than a decade.
 
     Parameters
     ----------
@@ -1108,7 +1114,7 @@ def plot_sweep(out: str | Path) -> Path:
     for r in rows:
         groups.setdefault(tuple(r[k] for k in others), []).append(r)
     as_lines = len(groups) <= 8 and definition.get("mode") == "grid"
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7), constrained_layout=True)
     for ax, (metric, title, scale, kind) in zip(axes.flat, _PANELS, strict=True):
         for combo, grp in (groups.items() if as_lines else [((), rows)]):
             ok = sorted((r for r in grp if r["status"] == "ok" and r.get(metric) is not None),
@@ -1129,13 +1135,19 @@ def plot_sweep(out: str | Path) -> Path:
                 ax.plot(bad, [0.02] * len(bad), "x", color=color, transform=trans, ms=8, label=status)
         values = [r[metric] * scale for r in rows if r["status"] == "ok" and r.get(metric) is not None]
         if not values:
-            note = "no value: the runs are shorter than the cycle" if "cycle" in metric else "no value"
+            note = ("no value: the runs are shorter than the cycle" if "cycle" in metric
+                    else "no value: load estimation off" if kind == "mass" else "no value")
             ax.text(0.5, 0.5, note, ha="center", va="center", transform=ax.transAxes, fontsize=8, color="0.4")
-        if kind == "error":
-            ax.axhline(1.0, color="k", ls="--", lw=1, label="1 mm")
+        line = {"error": (_ERROR_LINE_MM, "1 mm"), "ratio": (_RATIO_LINE, "10 %")}.get(kind)
+        if line:
+            ax.axhline(line[0], color="k", ls="--", lw=1, label=line[1])
         if kind == "force" and f_max is not None:
             ax.axhline(f_max, color="k", ls="--", lw=1, label=f"f_max = {f_max:g} N")
-        if kind in ("error", "log") and values and min(values) > 0 and max(values) > 10 * min(values):
+        if kind == "mass" and values and first == "object.m" and numeric:
+            lo, hi = min(xs), max(xs)
+            ax.plot([lo, hi], [lo, hi], "k:", lw=1, label="true mass")
+        spread = values + [line[0]] if line else values  # keep the reference line and the values readable
+        if kind in ("error", "ratio", "log") and values and min(values) > 0 and max(spread) > 10 * min(values):
             ax.set_yscale("log")
         unit = units.get(first)
         ax.set_xlabel(f"{first} [{unit}]" if unit else first)
