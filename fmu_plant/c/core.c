@@ -41,6 +41,12 @@ void core_reset(Core *c, const char *name, CoreLogger logger, void *env, int log
     snprintf(c->name, sizeof c->name, "%s", name ? name : "");
 }
 
+void core_restart(Core *c) {
+    char name[sizeof c->name]; /* core_reset clears c->name before it copies the name in */
+    memcpy(name, c->name, sizeof name);
+    core_reset(c, name, c->logger, c->logger_env, c->logging_on);
+}
+
 int core_phase_allowed(Core *c, int allowed, const char *function) {
     if (c->s.phase & allowed) return 1;
     core_log(c, CORE_ERROR, "logStatusError", "%s: illegal call sequence (not allowed in the current state %d)",

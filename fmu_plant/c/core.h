@@ -87,6 +87,8 @@ extern const double MODEL_PARAM_MIN[MODEL_NP];
 extern const double MODEL_PARAM_MAX[MODEL_NP];
 
 void core_reset(Core *c, const char *name, CoreLogger logger, void *env, int logging_on);
+/* Back to the instantiated state; the name and the logger survive (fmi*Reset). */
+void core_restart(Core *c);
 void core_log(Core *c, CoreStatus status, const char *category, const char *fmt, ...);
 int core_phase_allowed(Core *c, int allowed, const char *function);
 CoreStatus core_check_vrs(Core *c, const unsigned int *vr, size_t nvr, const void *values,

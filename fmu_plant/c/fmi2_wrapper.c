@@ -170,13 +170,8 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 
 fmi2Status fmi2Reset(fmi2Component c) {
     Instance2 *inst = enter(c, ALL_PHASES, "fmi2Reset");
-    char name[sizeof inst->core.name];
-    int logging_on;
     if (!inst) return fmi2Error;
-    /* Only the name and logging survive; the Core itself is too large for the stack. */
-    memcpy(name, inst->core.name, sizeof name);
-    logging_on = inst->core.logging_on;
-    core_reset(&inst->core, name, logger2, inst, logging_on);
+    core_restart(&inst->core);
     return fmi2OK;
 }
 

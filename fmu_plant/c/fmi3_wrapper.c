@@ -262,12 +262,8 @@ fmi3Status fmi3Terminate(fmi3Instance instance) {
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
     Instance3 *inst = enter(instance, ALL_PHASES, "fmi3Reset");
-    char name[sizeof inst->core.name];
-    int logging_on;
     if (!inst) return fmi3Error;
-    memcpy(name, inst->core.name, sizeof name);
-    logging_on = inst->core.logging_on;
-    core_reset(&inst->core, name, logger3, inst, logging_on);
+    core_restart(&inst->core);
     return fmi3OK;
 }
 
