@@ -11,6 +11,13 @@ from cosim.fmu_block import FmuBlock
 from fmu_plant.model import PlantModel
 
 
+def close_all(*instances) -> None:
+    """Terminate and free fmpy FMU instances (FMI 2 or 3, Co-Simulation or Model Exchange)."""
+    for instance in instances:
+        instance.terminate()
+        instance.freeInstance()
+
+
 def smooth_torque(n_q: int, amplitude: float = 0.05) -> Callable[[float], np.ndarray]:
     """A non-trivial torque: a different sinusoid on every element."""
     phase = np.arange(n_q)

@@ -15,7 +15,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3Boolean, fmi3Float64, fmi3ValueReference
 from fmpy.validation import validate_fmu
-from plant_util import smooth_torque
+from plant_util import close_all, smooth_torque
 
 from fmu_plant.fmi3 import render_build_description, render_model_description_fmi3, time_value_reference
 from fmu_plant.model import ModelSpec, PlantModel
@@ -62,12 +62,6 @@ def _model(path, unzip, name="me", log=None):
                   instanceName=name)
     m.instantiate(logMessage=log or _Log())
     return m
-
-
-def _close(*instances):
-    for s in instances:
-        s.terminate()
-        s.freeInstance()
 
 
 def _ptr(a: np.ndarray):
@@ -265,7 +259,7 @@ def test_raw_model_exchange_calls(plant_fmu, tmp_path):
     status = m._functions["fmi3DoStep"](m.component, 0.5, 0.01, True, *(ctypes.byref(f) for f in flags),
                                         ctypes.byref(last))
     assert status == ERROR and "only for Co-Simulation" in log.last
-    _close(m)
+    close_all(m)
 
 
 # -- several instances, FMU state, derivatives ----------------------------------------------
@@ -283,7 +277,7 @@ def test_instances_share_no_state(plant_fmu, tmp_path):
             s.setFloat64([vr["arm1.T[2]"]], [torque])
             s.doStep(k * 0.01, 0.01)
         out = s.getFloat64(probe)
-        _close(s)
+        close_all(s)
         return out
 
     ref_a, ref_b = solo(0.05), solo(-0.04)
@@ -295,7 +289,7 @@ def test_instances_share_no_state(plant_fmu, tmp_path):
         b.doStep(k * 0.01, 0.01)
     assert a.getFloat64(probe) == ref_a and b.getFloat64(probe) == ref_b
     assert ref_a != ref_b and ref_a[2] == pytest.approx(1.0)
-    _close(a, b)
+    close_all(a, b)
 
 
 def test_fmu_state_get_set_and_serialize_round_trip(plant_fmu, tmp_path):
@@ -339,7 +333,7 @@ def test_fmu_state_get_set_and_serialize_round_trip(plant_fmu, tmp_path):
     for st in (state, restored):
         s.freeFMUState(st)
     other.freeFMUState(into_other)
-    _close(s, other)
+    close_all(s, other)
 
 
 def test_model_exchange_state_does_not_fit_a_co_simulation_instance(plant_fmu, tmp_path):
@@ -359,7 +353,7 @@ def test_model_exchange_state_does_not_fit_a_co_simulation_instance(plant_fmu, t
         s.setFMUState(state)
     assert "another interface type" in log.last
     s.freeFMUState(state)
-    _close(s, m)
+    close_all(s, m)
 
 
 def test_failed_step_is_an_error_and_a_saved_state_recovers(plant_fmu, tmp_path):
@@ -385,7 +379,7 @@ def test_failed_step_is_an_error_and_a_saved_state_recovers(plant_fmu, tmp_path)
     s.doStep(0.0, 0.01)
     assert s.getFloat64(probe)[1] == pytest.approx(0.01)
     s.freeFMUState(good)
-    _close(s)
+    close_all(s)
 
 
 def test_directional_and_adjoint_derivatives_match_finite_differences(plant_fmu, tmp_path):
@@ -423,7 +417,7 @@ def test_directional_and_adjoint_derivatives_match_finite_differences(plant_fmu,
         s.getDirectionalDerivative(unknown, [vr["object.m"]], [1.0])
     with pytest.raises(FMICallException):
         s.getDirectionalDerivative([vr["time"]], [vr["arm1.T[1]"]], [1.0])
-    _close(s)
+    close_all(s)
 
 
 # -- bad calls: an error status and a log message, never a crash -------------------------
@@ -641,7 +635,7 @@ def test_event_mode_used_anyway_is_consistent(plant_fmu, tmp_path):
     s.enterStepMode()
     s.doStep(0.01, 0.01)
     assert s.getFloat64([vr["time"]]) == [pytest.approx(0.02)]
-    _close(s)
+    close_all(s)
 
 
 def test_fmi2_fmu_is_unchanged_by_fmi3_support(plant_fmu, tmp_path):
@@ -661,5 +655,4 @@ def test_fmi2_fmu_is_unchanged_by_fmi3_support(plant_fmu, tmp_path):
     s.doStep(0.0, 0.01)
     with pytest.raises(FMICallException):
         s.getReal([vr3["time"]])  # beyond the FMI 2 table
-    s.terminate()
-    s.freeInstance()
+    close_all(s)

@@ -12,7 +12,7 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.validation import validate_fmu
-from plant_util import cvodes_reference, parameter_vector, run_fmu, smooth_torque
+from plant_util import close_all, cvodes_reference, parameter_vector, run_fmu, smooth_torque
 
 from fmu_plant.build import build_fmu
 from fmu_plant.model import ModelSpec
@@ -200,8 +200,7 @@ def test_instances_share_no_state(plant_fmu, tmp_path):
             s.setReal([vr["arm1.T[2]"]], [torque])
             s.doStep(k * 0.01, 0.01)
         out = s.getReal(probe)
-        s.terminate()
-        s.freeInstance()
+        close_all(s)
         return out
 
     ref_a, ref_b = solo(0.05), solo(-0.04)
@@ -213,9 +212,7 @@ def test_instances_share_no_state(plant_fmu, tmp_path):
         b.doStep(k * 0.01, 0.01)
     assert a.getReal(probe) == ref_a and b.getReal(probe) == ref_b
     assert ref_a != ref_b
-    for s in (a, b):
-        s.terminate()
-        s.freeInstance()
+    close_all(a, b)
 
 
 def test_fmu_state_get_set_and_serialize_round_trip(plant_fmu, tmp_path):
@@ -244,8 +241,7 @@ def test_fmu_state_get_set_and_serialize_round_trip(plant_fmu, tmp_path):
     assert first == again == third
     s.freeFMUstate(state)
     s.freeFMUstate(restored)
-    s.terminate()
-    s.freeInstance()
+    close_all(s)
 
 
 def test_directional_derivatives_match_finite_differences(plant_fmu, tmp_path):
@@ -267,8 +263,7 @@ def test_directional_derivatives_match_finite_differences(plant_fmu, tmp_path):
         fd = (up - down) / (2 * h)
         # The outputs are affine in the torques: central differences are exact up to rounding.
         np.testing.assert_allclose(dd, fd, rtol=1e-6, atol=1e-6)
-    s.terminate()
-    s.freeInstance()
+    close_all(s)
     # With respect to states (ME).
     m = FMU2Model(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.modelExchange.modelIdentifier,
                   instanceName="me")
@@ -297,8 +292,7 @@ def test_directional_derivatives_match_finite_differences(plant_fmu, tmp_path):
         fd = (rows[0] - rows[1]) / (2 * h)
         # Central differences: truncation O(h^2 f''') plus rounding O(eps |f| / h).
         np.testing.assert_allclose(dd, fd, rtol=1e-5, atol=1e-4 * (1 + np.abs(fd).max()))
-    m.terminate()
-    m.freeInstance()
+    close_all(m)
 
 
 # -- bad calls: an error status and a log message, never a crash --------------------
@@ -425,9 +419,7 @@ def test_reset_returns_to_the_instantiated_state(plant_fmu, tmp_path):
     s.exitInitializationMode()
     fresh = _slave(path, unzip, "fresh")
     assert s.getReal([vr["arm1.q[1]"], vr["object.x"]]) == fresh.getReal([vr["arm1.q[1]"], vr["object.x"]])
-    for inst in (s, fresh):
-        inst.terminate()
-        inst.freeInstance()
+    close_all(s, fresh)
 
 
 def test_distributed_linear_solvers_agree(monkeypatch):
