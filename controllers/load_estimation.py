@@ -128,6 +128,10 @@ class LoadEstimatorConfig:
                 f"prior_mass: expected within [min_mass, max_mass] = [{self.min_mass}, {self.max_mass}] kg, "
                 f"got {self.prior_mass}")
 
+    def clip(self, mass: float) -> float:
+        """``mass`` clipped to ``[min_mass, max_mass]``: where the estimate of that load settles."""
+        return min(max(mass, self.min_mass), self.max_mass)
+
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> LoadEstimatorConfig:
         """Build from a mapping, rejecting unknown keys."""
@@ -219,7 +223,7 @@ class LoadEstimator(Block):
             excitation = self._phx * self._phx + self._phz * self._phz
             if excitation > (FREE_FALL_FRACTION * g_h) ** 2:
                 ratio = (self._phx * self._yx + self._phz * self._yz) / excitation
-                self.estimate = min(max(ratio, cfg.min_mass), cfg.max_mass)
+                self.estimate = cfg.clip(ratio)
         self._t_prev = float(t)
         self._vx, self._vz = vx, vz
         self._y[0] = self.estimate

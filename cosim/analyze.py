@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from cosim.recorder import read_results_csv, write_atomic, write_json
-from cosim.run import in_section
+from cosim.run import block_configs, in_section
 from cosim.scenario import Scenario, ScenarioError, load, parse_set
 
 __all__ = [
@@ -85,12 +85,6 @@ class AnalysisError(ValueError):
 # ---------------------------------------------------------------------------
 # Inputs from the scenario
 # ---------------------------------------------------------------------------
-def _gains(scn: Scenario) -> Any:
-    from cosim.run import block_configs
-
-    return block_configs(scn).gains
-
-
 def _h(scn: Scenario, gains: Any) -> tuple[np.ndarray, str]:
     """The A2.3 coefficients ``(n_arms, n_segments)`` and where they come from."""
     from controllers.conditions import ConditionError, h_for_slope
@@ -242,7 +236,7 @@ def _condition_list(a: Analysis) -> list[dict[str, Any]]:
     return out
 
 
-def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, float]) -> tuple[
+def _closed_loop(scn: Scenario, configs: Any, sector: tuple[float, float]) -> tuple[
         list[ClosedLoopCase], list[str], float]:
     from controllers.force_distribution import ForceDistribution, Status
     from controllers.stability import ClosedLoopLinearizer, critical_gain, dsmc_equivalent_gains, reference_states
@@ -251,6 +245,7 @@ def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, 
 
     d = scn.data
     plant = d["plant"]
+    gains, traj_cfg, force_base, load_cfg = configs.gains, configs.trajectory, configs.force, configs.load
     model = in_section("plant", lambda: PlantModel(ModelSpec(plant["arms"], plant["segments"], plant["arm_model"])))
     p_vec = plant_parameter_vector(scn, model, traj_cfg, gains)
     lin = ClosedLoopLinearizer(model, p_vec, gains)
@@ -259,9 +254,6 @@ def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, 
     period = traj_cfg.period if math.isfinite(traj_cfg.period) else 1.0
     times = np.linspace(0.0, period, n_points, endpoint=False)
     traj = in_section("trajectory", lambda: desired_joint_trajectory(traj_cfg, times, backend="casadi"))
-    from cosim.run import block_configs
-
-    force_base = block_configs(scn).force
     mus = [float(force_base.mu)] + [float(m) for m in analysis.get("compare_mu", [])
                                     if not math.isclose(float(m), force_base.mu)]
     notes: list[str] = []
@@ -269,17 +261,16 @@ def _closed_loop(scn: Scenario, gains: Any, traj_cfg: Any, sector: tuple[float, 
         notes.append("The plant is the distributed-mass model (1) while the controller is designed on model (10): "
                      "x_d(t) is not a solution of this closed loop, and the Jacobians are taken there as they are.")
     true_mass = float(plant["parameters"].get("object.m", model.default_parameters()[model.param_index["object.m"]]))
-    estimation = d["load_estimation"]
     solve_mass = force_base.mass
-    if estimation["enabled"]:
-        solve_mass = min(max(true_mass, float(estimation["min_mass"])), float(estimation["max_mass"]))
+    if load_cfg is not None:
+        solve_mass = load_cfg.clip(true_mass)
         clipped = "" if solve_mass == true_mass else (
             f" clipped to load_estimation's [min_mass, max_mass]: the true load is {true_mass:g} kg")
         notes.append(f"Load estimation is on: the forces are distributed for {solve_mass:g} kg, the estimator's "
                      f"fixed point{clipped}. Near it the estimator's error is driven by the arms' motion only "
                      "through its quadrature error (sum F = m (a + g) holds along any motion) and feeds the arms one "
                      "way, so its filter modes, at -1/time_constant = "
-                     f"{-1.0 / float(estimation['time_constant']):.3g} 1/s, separate from those below.")
+                     f"{-1.0 / load_cfg.time_constant:.3g} 1/s, separate from those below.")
     elif not math.isclose(true_mass, force_base.mass):
         notes.append(f"The true load ({true_mass:g} kg) differs from the controller's nominal mass "
                      f"({force_base.mass:g} kg): x_d(t) is not a solution of the closed loop; the Jacobians are "
@@ -338,7 +329,7 @@ def _lyapunov_runs(run_dir: Path, scn: Scenario) -> list[dict[str, Any]]:
             if candidate.is_file():
                 run_scn = load(candidate)
                 break
-        gains = _gains(run_scn)
+        gains = block_configs(run_scn).gains
         controller = meta.get("controller") or ("conventional" if directory.name == "conventional" else "dsmc")
         k_f = gains.k_F if controller == "dsmc" else np.zeros_like(gains.k_F)
 
@@ -406,14 +397,12 @@ def analyze_scenario(scn: Scenario, run_dir: Path | None = None, strict: bool = 
     """
     from controllers.stability import analyze_gains, fuzzy_sector
 
-    gains = _gains(scn)
+    configs = block_configs(scn)
+    gains, traj_cfg = configs.gains, configs.trajectory
     h, h_source = _h(scn, gains)
     ga = in_section("analysis", lambda: analyze_gains(gains, h))
-    from cosim.run import block_configs
-
-    traj_cfg = block_configs(scn).trajectory
     sector = fuzzy_sector()
-    cases, notes, alpha = _closed_loop(scn, gains, traj_cfg, sector)
+    cases, notes, alpha = _closed_loop(scn, configs, sector)
     lyap = _lyapunov_runs(run_dir, scn) if run_dir is not None else []
     a = Analysis(scenario=scn, gains=gains, h=h, h_source=h_source, gains_analysis=ga,
                  controllers_run=_controllers_run(scn), sector=sector, period=traj_cfg.period, alpha=alpha,
@@ -1121,7 +1110,8 @@ def _lyapunov_section(a: Analysis) -> str:
         "k_eff includes the fuzzy term's boundary-layer gain). Then the bound (A1.8) as written, for the ideal "
         "<code>u_F = -k_F sgn s</code> (where it is negative it proves decrease), and condition (21), "
         "<code>k_F &ge; |dH_i|</code> (the conventional law has no robust term: k_F = 0). Not checked: anything "
-        "between samples. V does not go to zero when the load differs from the nominal mass: the fuzzy term's "
+        "between samples. V does not go to zero when the load differs from the mass the forces are distributed "
+        "for (load estimation off): the fuzzy term's "
         "boundary layer leaves s at a steady offset, V fluctuates there, and about half of the samples then have "
         "dV/dt &gt; 0.</p>"
         "<table><tr><th class='l'>controller</th><th>arm</th><th>samples</th><th>V(0)</th><th>max V</th>"

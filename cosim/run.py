@@ -63,7 +63,7 @@ def wire_by_name(blocks: dict[str, Any], order: list[str]) -> list[Connection]:
     for target, blk in blocks.items():
         for signal in blk.inputs:
             for source in order:
-                if source != target and source in blocks and signal in blocks[source].outputs:
+                if source != target and signal in blocks[source].outputs:
                     connections.append(Connection(f"{source}.{signal}", f"{target}.{signal}"))
                     break
     return connections
@@ -155,7 +155,7 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
         blocks[LOAD] = LoadEstimator(configs.load, dt=step)
     blocks.update({FORCE: force, CONTROLLER: ctrl})
     everything = {PLANT: plant, **blocks}
-    connections = wire_by_name(everything, [PLANT, TRAJECTORY, LOAD, FORCE, CONTROLLER])
+    connections = wire_by_name(everything, list(everything))
     master = Master(plant, blocks, connections, step, sim["ordering"],
                     every={CONTROLLER: sim["controller_every"]})
     j, i = metrics["arm"], metrics["element"]
