@@ -200,10 +200,9 @@ class LoadEstimator(Block):
         if u.shape != (len(self.inputs),):
             raise SignalError(f"load: expected inputs of shape ({len(self.inputs)},), got {u.shape}")
         values = u.tolist()
-        total = math.fsum(values)
-        if not math.isfinite(total):
+        if not all(map(math.isfinite, values)):
             bad = [n for n, x in zip(self.inputs, values, strict=True) if not math.isfinite(x)]
-            raise SignalError(f"load: expected finite inputs, got non-finite {bad or self.inputs}")
+            raise SignalError(f"load: expected finite inputs, got non-finite {bad}")
         vx, vz = values[0], values[1]
         rx, rz = sum(values[2::2]), sum(values[3::2])
         cfg = self.config

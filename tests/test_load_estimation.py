@@ -148,6 +148,10 @@ def test_unknown_keys_and_bad_calls_are_rejected():
         est.step(0.0, np.zeros(4))
     with pytest.raises(SignalError, match=r"non-finite \['arm2.F.x'\]"):
         est.step(0.0, np.array([0.0, 0.0, 1.0, 1.0, np.nan, 1.0]))
+    # huge but finite forces are data, not an error (math.fsum used to overflow on them)
+    est.step(0.0, np.array([0.0, 0.0, 0.0, 1e308, 0.0, 1e308]))
+    assert est.step(1e-3, np.array([0.0, 0.0, 0.0, 1e308, 0.0, 1e308]))[0] == est.config.max_mass
+    est.reset()
     est.step(0.0, np.zeros(6))
     with pytest.raises(SignalError, match="time must increase"):
         est.step(0.0, np.zeros(6))
