@@ -134,6 +134,7 @@ __all__ = [
     "TrajectoryConfigError",
     "TrajectoryError",
     "arm_jacobian",
+    "bending_gradient",
     "check_reach",
     "default_bases",
     "desired_joint_trajectory",
@@ -166,7 +167,7 @@ PAPER_SCENARIO_A_M = 0.03
 
 # Layout of the parameter vector ``p`` of the CasADi functions.
 _SCALARS = (
-    "x0", "z0", "a", "b", "omega", "t0", "phi", "delta", "kp", "damping", "null_gain", "dt"
+    "x0", "z0", "a", "b", "omega", "t0", "phi", "delta", "kp", "damping", "null_gain", "posture_gain", "dt"
 )
 _N_SCALARS = len(_SCALARS)
 _IDX = {name: i for i, name in enumerate(_SCALARS)}
@@ -292,6 +293,10 @@ class TrajectoryConfig:
     null_gain : float
         Gain ``k_n`` (1/s, >= 0) of an optional null-space term pulling ``q_d``
         towards ``q0``; 0 (default) is the pure minimum-norm IK.
+    posture_gain : float
+        Gain ``k_s`` (1/s, >= 0) of the null-space posture term
+        ``-k_s grad P(q)``, ``P = 1/2 sum_i (q_{i+1} - q_i)^2`` (the chain's
+        bending): it keeps the arm smooth and the joint path cyclic; 0 (default) off.
     min_singular_value : float
         Singularity guard (m, >= 0): with the plain pseudo-inverse
         (``damping = 0``) the block and :func:`desired_joint_trajectory`
@@ -318,6 +323,7 @@ class TrajectoryConfig:
     kp: float = 10.0
     damping: float = 0.0
     null_gain: float = 0.0
+    posture_gain: float = 0.0
     min_singular_value: float = 1e-4
     substeps: int = 1
 
@@ -330,7 +336,7 @@ class TrajectoryConfig:
         put(self, "substeps", _check_int("substeps", self.substeps, 1, 100))
         for name in ("x0", "z0", "t0", "phi"):
             put(self, name, _check_float(name, getattr(self, name)))
-        for name in ("a", "b", "omega", "kp", "damping", "null_gain", "min_singular_value"):
+        for name in ("a", "b", "omega", "kp", "damping", "null_gain", "posture_gain", "min_singular_value"):
             put(self, name, _check_float(name, getattr(self, name), 0.0))
         for name in ("object_length", "delta"):
             put(self, name, _check_float(name, getattr(self, name), 0.0, strict=True))
@@ -565,7 +571,7 @@ def parameter_vector(config: TrajectoryConfig, dt: float) -> np.ndarray:
     """The ``p`` input of the CasADi functions for ``config`` and step ``dt``.
 
     Layout: ``x0, z0, a, b, omega, t0, phi, delta, kp, damping, null_gain,
-    dt``, then the contacts and the bases (``(x, z)`` per arm, arm-major), then
+    posture_gain, dt``, then the contacts and the bases (``(x, z)`` per arm, arm-major), then
     the null-space rest angles ``q0`` (arm-major).
     """
     scalars = [getattr(config, n) for n in _SCALARS[:-1]] + [float(dt)]
@@ -625,12 +631,27 @@ def ik_functions(n_arms: int, n_segments: int, substeps: int = 1) -> IKFunctions
     return _IK_CACHE[key]
 
 
+def bending_gradient(q: Any) -> Any:
+    """Gradient of the bending ``P(q) = 1/2 sum_i (q_{i+1} - q_i)^2`` of one arm (numpy or CasADi).
+
+    ``dP/dq_i = (q_i - q_{i-1}) - (q_{i+1} - q_i)``, the missing neighbour's term
+    dropped at the ends (the path-graph Laplacian of ``q``).
+    """
+    n = q.shape[0]
+    if n == 1:
+        return 0 * q
+    d = q[1:] - q[:-1]
+    if isinstance(q, np.ndarray):
+        return np.concatenate([-d[:1], d[:-1] - d[1:], d[-1:]])
+    return ca.vertcat(-d[0], d[:-1] - d[1:], d[-1]) if n > 2 else ca.vertcat(-d[0], d[0])
+
+
 def _build_ik_functions(n_arms: int, n_seg: int, substeps: int) -> IKFunctions:
     k, n = n_arms, n_seg
     t = ca.SX.sym("t")
     q = ca.SX.sym("q", k * n)
     p = ca.SX.sym("p", _N_SCALARS + 4 * k + k * n)
-    x0, z0, a, b, om, t0, phi, delta, kp, lam, kn, dt = (p[i] for i in range(_N_SCALARS))
+    x0, z0, a, b, om, t0, phi, delta, kp, lam, kn, ks, dt = (p[i] for i in range(_N_SCALARS))
     contacts = ca.reshape(p[_N_SCALARS:_N_SCALARS + 2 * k], 2, k)
     bases = ca.reshape(p[_N_SCALARS + 2 * k:_N_SCALARS + 4 * k], 2, k)
     q_rest = p[_N_SCALARS + 4 * k:]
@@ -657,8 +678,8 @@ def _build_ik_functions(n_arms: int, n_seg: int, substeps: int) -> IKFunctions:
         det0 = a11 * a22 - a12 * a12
         lam_max = half_tr + ca.sqrt(ca.fmax(half_tr**2 - det0, 0))
         sigmas.append(ca.sqrt(ca.fmax(det0, 0) / lam_max))
-        # Null-space term e0 = k_n (q_rest - q): q' = e0 + J^+ (v - J e0).
-        e0 = kn * (q_rest[j * n:(j + 1) * n] - qj)
+        # Null-space term e0 = k_n (q_rest - q) - k_s grad P: q' = e0 + J^+ (v - J e0).
+        e0 = kn * (q_rest[j * n:(j + 1) * n] - qj) - ks * bending_gradient(qj)
         r1 = v[0] + delta * ca.dot(sq, e0)
         r2 = v[1] - delta * ca.dot(cq, e0)
         d11, d22 = a11 + lam**2, a22 + lam**2
@@ -735,12 +756,14 @@ def _check_backend(backend: str) -> str:
 def _check_step(config: TrajectoryConfig, dt: float, name: str = "dt") -> float:
     dt = _check_float(name, dt, 0.0, strict=True)
     h = dt / config.substeps
-    for gain in ("kp", "null_gain"):
-        value = getattr(config, gain)
-        if value * h >= 1.0:
+    # The posture term's rate is up to 4 k_s (largest eigenvalue of the path Laplacian).
+    for gain, scale in (("kp", 1), ("null_gain", 1), ("posture_gain", 4)):
+        rate = scale * getattr(config, gain)
+        if rate * h >= 1.0:
+            factor = f"{scale} * " if scale != 1 else ""
             raise TrajectoryConfigError(
-                f"{gain}: expected {gain} * {name} / substeps < 1 for an accurate RK4 step, "
-                f"got {value:g} * {dt:g} / {config.substeps} = {value * h:g}"
+                f"{gain}: expected {factor}{gain} * {name} / substeps < 1 for an accurate RK4 step, "
+                f"got {factor}{getattr(config, gain):g} * {dt:g} / {config.substeps} = {rate * h:g}"
             )
     return dt
 

@@ -1,0 +1,435 @@
+"""Arm layout and start configurations: where the bases go and how the arms start.
+
+The paper fixes the arms (n elements of ``delta``), the object and the ellipse,
+but not the bases, and its Table 3 start angles put the a = 0.3 m ellipse out
+of reach (``controllers.trajectory``). This module makes the choices that the
+``paper`` scenario needs in code, so they can be re-derived and checked:
+
+* :func:`static_ik` -- the smoothest arm posture that puts the tip on a point:
+  ``min P(q) = 1/2 sum_i (q_{i+1} - q_i)^2`` subject to ``tip(q) = w``
+  (CasADi ``nlpsol`` with IPOPT), started from a circular arc that bends the
+  chosen way (:func:`arc_guess`). ``P`` is the same bending measure the IK's
+  null-space posture term descends (``TrajectoryConfig.posture_gain``).
+* :func:`periodic_start` -- the desired joint angles ``q_d(0)`` on the path
+  at ``t = 0`` that lie on the periodic orbit of the IK: integrating the IK
+  over one cycle from them returns to them (fixed-point iteration; the
+  posture term makes the orbit attracting).
+* :func:`offset_start` -- a consistent closed-chain start *off* the path: the
+  object at rest at the path's ``t = 0`` pose shifted by an offset, the arms
+  solved for that pose with the same bending as ``q_d(0)``. The plant starts
+  there while ``q_d`` starts on the path, so the controllers have a reaching
+  phase to do.
+* :func:`posture_report` and :func:`search_bases` -- the geometric checks along a
+  joint path (relative angles, clearance of an arm from itself and from the
+  other arm, Jacobian conditioning, reach) and the grid search over base
+  layouts that picks the ``paper`` scenario's bases.
+
+Geometry conventions as in :mod:`controllers.trajectory`: absolute angles,
+``tip = base + delta sum_i (cos q_i, sin q_i)``, arm-major arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from controllers.trajectory import (
+    TrajectoryConfig,
+    TrajectoryError,
+    default_bases,
+    desired_joint_trajectory,
+    desired_tip_motion,
+    jacobian_singular_values,
+)
+
+__all__ = [
+    "LayoutCandidate",
+    "LayoutError",
+    "PostureReport",
+    "arc_guess",
+    "arm_distance",
+    "chain_points",
+    "describe",
+    "evaluate_layout",
+    "offset_start",
+    "path_start_posture",
+    "periodic_start",
+    "posture_report",
+    "relative_angles",
+    "search_bases",
+    "segment_distances",
+    "self_clearance",
+    "static_ik",
+]
+
+
+class LayoutError(TrajectoryError):
+    """A start configuration or layout cannot be found (a ``ValueError``)."""
+
+
+# ---------------------------------------------------------------------------
+# Postures
+# ---------------------------------------------------------------------------
+def arc_guess(base: Sequence[float], tip: Sequence[float], n: int, delta: float, bend: int) -> np.ndarray:
+    """Absolute angles of ``n`` elements with equal turning from ``base`` exactly to ``tip``.
+
+    ``bend = +1`` turns counter-clockwise along the arm (angles increase from the
+    base to the tip), ``-1`` clockwise. The elements are equal chords of a circle:
+    with the turning ``phi`` between neighbours the base-to-tip distance is
+    ``delta sin(n phi / 2) / sin(phi / 2)``, solved for ``phi`` in ``(0, 2 pi / n)``,
+    and the chain is symmetric about the chord, so the tip lands on ``tip``.
+    """
+    if bend not in (-1, 1):
+        raise LayoutError(f"bend: expected -1 or +1, got {bend!r}")
+    chord = np.asarray(tip, dtype=float) - np.asarray(base, dtype=float)
+    d, length = float(np.hypot(*chord)), n * delta
+    if not 0.0 < d < length or n < 2:
+        raise LayoutError(f"tip: expected a distance from the base in (0, {length:g}) m with n >= 2 elements, "
+                          f"got {d:.4g} m and n = {n}")
+    lo, hi = 0.0, 2 * math.pi / n
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if delta * math.sin(n * mid / 2) / math.sin(mid / 2) > d:
+            lo = mid
+        else:
+            hi = mid
+    phi = (lo + hi) / 2
+    alpha = math.atan2(chord[1], chord[0])
+    return alpha + bend * phi * (np.arange(n) - (n - 1) / 2)
+
+
+_IK_SOLVERS: dict[int, ca.Function] = {}
+
+
+def _static_ik_solver(n: int) -> ca.Function:
+    if n not in _IK_SOLVERS:
+        q = ca.SX.sym("q", n)
+        par = ca.SX.sym("par", 5)  # base (2), tip (2), delta
+        tip = par[0:2] + par[4] * ca.vertcat(ca.sum1(ca.cos(q)), ca.sum1(ca.sin(q)))
+        bending = 0.5 * ca.sumsqr(q[1:] - q[:-1])
+        nlp = {"x": q, "p": par, "f": bending, "g": tip - par[2:4]}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-14,
+                "ipopt.constr_viol_tol": 1e-14}
+        _IK_SOLVERS[n] = ca.nlpsol(f"static_ik_{n}", "ipopt", nlp, opts)
+    return _IK_SOLVERS[n]
+
+
+def static_ik(base: Sequence[float], tip: Sequence[float], delta: float, q_guess: np.ndarray) -> np.ndarray:
+    """The least-bending angles with the tip at ``tip``, the local optimum nearest ``q_guess``.
+
+    Raises
+    ------
+    LayoutError
+        If IPOPT does not converge or the tip misses ``tip`` by more than 1e-10 m.
+    """
+    q_guess = np.asarray(q_guess, dtype=float).ravel()
+    solver = _static_ik_solver(q_guess.size)
+    par = np.concatenate([np.asarray(base, float), np.asarray(tip, float), [delta]])
+    sol = solver(x0=q_guess, p=par, lbg=0, ubg=0)
+    q = np.asarray(sol["x"]).ravel()
+    miss = float(np.max(np.abs(np.asarray(sol["g"]).ravel())))
+    if not solver.stats()["success"] or miss > 1e-10:
+        raise LayoutError(f"static IK: no posture puts the tip at {list(tip)} m from base {list(base)} m "
+                          f"(solver: {solver.stats()['return_status']}, tip miss {miss:.3g} m)")
+    return q
+
+
+def _bends(bends: Sequence[int], n_arms: int) -> tuple[int, ...]:
+    bends = tuple(bends)
+    if len(bends) != n_arms or any(b not in (-1, 1) for b in bends):
+        raise LayoutError(f"bend: expected {n_arms} values of -1 or +1 (one per arm), got {list(bends)}")
+    return bends
+
+
+def path_start_posture(config: TrajectoryConfig, bends: Sequence[int]) -> np.ndarray:
+    """Least-bending angles of every arm with the tips on the path at ``t = 0``, shape ``(n_arms, n)``."""
+    bends = _bends(bends, config.n_arms)
+    w0, _, _ = desired_tip_motion(config, 0.0)
+    bases = default_bases(config)
+    n, delta = config.n_segments, config.delta
+    return np.array([static_ik(bases[j], w0[j], delta, arc_guess(bases[j], w0[j], n, delta, bends[j]))
+                     for j in range(config.n_arms)])
+
+
+def periodic_start(config: TrajectoryConfig, bends: Sequence[int], dt: float = 1e-3,
+                   tol: float = 1e-10, max_cycles: int = 8) -> np.ndarray:
+    """``q_d(0)`` on the IK's periodic orbit, shape ``(n_arms, n_segments)``.
+
+    Starts from :func:`path_start_posture` and replaces ``q`` by the IK's angles
+    one cycle later until they change by less than ``tol`` (rad), at most
+    ``max_cycles`` cycles. Needs ``omega > 0`` and ``posture_gain > 0``
+    (without the posture term the minimum-norm IK has no attracting orbit).
+
+    Raises
+    ------
+    LayoutError
+        If the iteration has not settled to ``tol`` after ``max_cycles`` cycles.
+    """
+    if not (config.omega > 0 and config.posture_gain > 0):
+        raise LayoutError(f"periodic start: expected omega > 0 and posture_gain > 0, "
+                          f"got omega = {config.omega:g}, posture_gain = {config.posture_gain:g}")
+    q = path_start_posture(config, bends)
+    period = config.period
+    times = np.append(np.arange(0.0, period - dt / 2, dt), period)
+    change = math.inf
+    for _ in range(max_cycles):
+        q_next = desired_joint_trajectory(replace(config, q0=q), times, max_step=dt).q[-1]
+        change = float(np.max(np.abs(q_next - q)))
+        q = q_next
+        if change < tol:
+            return q
+    raise LayoutError(f"periodic start: the IK's angles still change by {change:.3g} rad per cycle after "
+                      f"{max_cycles} cycles; expected < {tol:g} rad (raise trajectory.posture_gain)")
+
+
+def offset_start(config: TrajectoryConfig, q_path: np.ndarray, offset: Sequence[float]) -> np.ndarray:
+    """Arm angles holding the object at rest at its ``t = 0`` pose shifted by ``offset`` (m).
+
+    The object keeps the desired orientation; each arm takes the least-bending
+    posture nearest ``q_path`` (the same bending branch). Shape ``(n_arms, n)``.
+    """
+    off = np.asarray(offset, dtype=float)
+    if off.shape != (2,) or not np.all(np.isfinite(off)):
+        raise LayoutError(f"offset: expected a finite (dx, dz) pair in m, got {list(np.ravel(offset))}")
+    w0, _, _ = desired_tip_motion(config, 0.0)
+    bases = default_bases(config)
+    q_path = np.asarray(q_path, dtype=float)
+    return np.array([static_ik(bases[j], w0[j] + off, config.delta, q_path[j]) for j in range(config.n_arms)])
+
+
+# ---------------------------------------------------------------------------
+# Geometric checks
+# ---------------------------------------------------------------------------
+def relative_angles(q: np.ndarray) -> np.ndarray:
+    """``q_{i+1} - q_i`` wrapped to (-pi, pi], shape ``(..., n - 1)``."""
+    d = np.diff(np.asarray(q, dtype=float), axis=-1)
+    return np.pi - np.mod(np.pi - d, 2 * np.pi)
+
+
+def chain_points(q: np.ndarray, base: np.ndarray, delta: float) -> np.ndarray:
+    """Joint positions ``(..., n + 1, 2)``: the base, then the end of every element."""
+    q = np.asarray(q, dtype=float)
+    steps = delta * np.stack([np.cos(q), np.sin(q)], -1)
+    zero = np.zeros(q.shape[:-1] + (1, 2))
+    return np.asarray(base, dtype=float)[..., None, :] + np.cumsum(np.concatenate([zero, steps], -2), axis=-2)
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, -1), 1e-300)
+    s = np.clip(np.sum((p - a) * ab, -1) / denom, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+    """Distances between the segments ``[a0, a1]`` and ``[b0, b1]`` (broadcast over ``...``, 2-D points).
+
+    0 where they intersect (a proper crossing, by the signs of the four
+    orientation tests); otherwise the least of the four point-to-segment distances.
+    """
+    d1, d2 = _cross(a1 - a0, b0 - a0), _cross(a1 - a0, b1 - a0)
+    d3, d4 = _cross(b1 - b0, a0 - b0), _cross(b1 - b0, a1 - b0)
+    crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
+    ends = np.minimum(np.minimum(_point_segment(a0, b0, b1), _point_segment(a1, b0, b1)),
+                      np.minimum(_point_segment(b0, a0, a1), _point_segment(b1, a0, a1)))
+    return np.where(crossing, 0.0, ends)
+
+
+def self_clearance(q: np.ndarray, base: np.ndarray, delta: float) -> np.ndarray:
+    """Smallest distance between non-adjacent elements of one arm, per sample ``(...)`` (m).
+
+    ``inf`` for arms of fewer than 3 elements (no non-adjacent pair).
+    """
+    pts = chain_points(q, base, delta)
+    n = pts.shape[-2] - 1
+    pairs = [(i, k) for i in range(n) for k in range(i + 2, n)]
+    if not pairs:
+        return np.full(pts.shape[:-2], np.inf)
+    i, k = np.array(pairs).T
+    d = segment_distances(pts[..., i, :], pts[..., i + 1, :], pts[..., k, :], pts[..., k + 1, :])
+    return d.min(-1)
+
+
+def arm_distance(q_a: np.ndarray, base_a: np.ndarray, q_b: np.ndarray, base_b: np.ndarray,
+                 delta: float) -> np.ndarray:
+    """Smallest distance between any element of arm a and any of arm b, per sample (m); 0 when they cross."""
+    pa, pb = chain_points(q_a, base_a, delta), chain_points(q_b, base_b, delta)
+    n_a, n_b = pa.shape[-2] - 1, pb.shape[-2] - 1
+    i, k = (g.ravel() for g in np.meshgrid(np.arange(n_a), np.arange(n_b), indexing="ij"))
+    d = segment_distances(pa[..., i, :], pa[..., i + 1, :], pb[..., k, :], pb[..., k + 1, :])
+    return d.min(-1)
+
+
+@dataclass(frozen=True)
+class PostureReport:
+    """Geometric figures of a joint path ``q(t)`` of all arms (see :func:`posture_report`).
+
+    Attributes
+    ----------
+    max_relative_angle_rad : float
+        Largest ``|q_{i+1} - q_i|`` (wrapped) over the path, arms and elements.
+    min_self_clearance_m : float
+        Smallest distance between non-adjacent elements of one arm.
+    min_arm_distance_m : float
+        Smallest distance between two different arms (0: they cross); ``inf`` for one arm.
+    min_singular_value_m : float
+        Smallest singular value of a tip Jacobian.
+    max_reach : float
+        Largest tip-to-base distance as a fraction of the arm length.
+    """
+
+    max_relative_angle_rad: float
+    min_self_clearance_m: float
+    min_arm_distance_m: float
+    min_singular_value_m: float
+    max_reach: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+def posture_report(q: np.ndarray, bases: np.ndarray, delta: float) -> PostureReport:
+    """Check a joint path ``q`` of shape ``(T, n_arms, n)`` against the bases ``(n_arms, 2)``."""
+    q = np.asarray(q, dtype=float)
+    bases = np.asarray(bases, dtype=float)
+    k, n = q.shape[1], q.shape[2]
+    clearance = min(float(self_clearance(q[:, j], bases[j], delta).min()) for j in range(k))
+    arms = [float(arm_distance(q[:, a], bases[a], q[:, b], bases[b], delta).min())
+            for a in range(k) for b in range(a + 1, k)]
+    tips = chain_points(q, bases[None], delta)[..., -1, :]
+    reach = np.linalg.norm(tips - bases[None], axis=-1).max() / (n * delta)
+    return PostureReport(
+        max_relative_angle_rad=float(np.abs(relative_angles(q)).max()) if n > 1 else 0.0,
+        min_self_clearance_m=clearance,
+        min_arm_distance_m=min(arms) if arms else math.inf,
+        min_singular_value_m=float(jacobian_singular_values(q, delta)[..., -1].min()),
+        max_reach=float(reach),
+    )
+
+
+# ---------------------------------------------------------------------------
+# Layout search
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LayoutCandidate:
+    """One evaluated layout of :func:`search_bases`."""
+
+    bases: tuple[tuple[float, float], ...]
+    bends: tuple[int, ...]
+    report: PostureReport | None  # None: infeasible (out of reach, singular, no orbit)
+    reason: str = ""
+
+    def feasible(self, max_relative_angle: float) -> bool:
+        r = self.report
+        return (r is not None and r.max_relative_angle_rad <= max_relative_angle
+                and r.min_self_clearance_m > 0.0 and r.min_arm_distance_m > 0.0)
+
+
+def evaluate_layout(config: TrajectoryConfig, bends: Sequence[int], dt: float = 1e-3) -> LayoutCandidate:
+    """The posture report of the periodic IK path of ``config`` (its bases) over one cycle."""
+    bases = tuple(tuple(map(float, b)) for b in default_bases(config))
+    try:
+        q0 = periodic_start(config, bends, dt)
+        period = config.period
+        times = np.append(np.arange(0.0, period - dt / 2, dt), period)
+        path = desired_joint_trajectory(replace(config, q0=q0), times, max_step=dt)
+    except TrajectoryError as exc:
+        return LayoutCandidate(bases, tuple(bends), None, str(exc))
+    return LayoutCandidate(bases, tuple(bends), posture_report(path.q, path.bases, config.delta))
+
+
+#: The relative-angle bound of the search: 10 % inside the pi/3 the paper scenario must keep, for the reaching phase.
+SEARCH_MAX_RELATIVE_ANGLE = 0.9 * math.pi / 3
+
+
+def search_bases(config: TrajectoryConfig, xs: Sequence[float], zs: Sequence[float],
+                 separation: float | None = None, max_relative_angle: float = SEARCH_MAX_RELATIVE_ANGLE,
+                 dt: float = 1e-3) -> tuple[LayoutCandidate, list[LayoutCandidate]]:
+    """Grid search of two-arm base layouts for the path of ``config``.
+
+    Base 1 runs over ``xs`` x ``zs``; base 2 sits ``separation`` to its right
+    (default: the object length, so both arms see the same geometry), and every
+    combination of bends is tried. A layout is feasible when the periodic IK path
+    exists (in reach, not singular), every relative angle stays within
+    ``max_relative_angle``, no arm touches itself and the arms never cross. The
+    best feasible layout is the best conditioned: the largest smallest Jacobian
+    singular value along the path (joint rates and torques scale with its inverse).
+
+    Returns
+    -------
+    best, candidates : LayoutCandidate, list of LayoutCandidate
+
+    Raises
+    ------
+    LayoutError
+        If no candidate is feasible.
+    """
+    if config.n_arms != 2:
+        raise LayoutError(f"search_bases: expected a two-arm configuration, got {config.n_arms} arms")
+    sep = config.object_length if separation is None else float(separation)
+    candidates = []
+    for x in xs:
+        for z in zs:
+            x1, z1 = round(float(x), 12), round(float(z), 12)
+            cfg = replace(config, bases=((x1, z1), (round(x1 + sep, 12), z1)))
+            for bends in ((-1, 1), (1, -1), (1, 1), (-1, -1)):
+                candidates.append(evaluate_layout(cfg, bends, dt))
+    feasible = [c for c in candidates if c.feasible(max_relative_angle)]
+    if not feasible:
+        raise LayoutError(f"search_bases: no feasible layout among {len(candidates)} candidates")
+    best = max(feasible, key=lambda c: c.report.min_singular_value_m)
+    return best, candidates
+
+
+def describe(candidate: LayoutCandidate) -> dict[str, Any]:
+    """A JSON-ready description of a candidate (bases, bends and its report)."""
+    out: dict[str, Any] = {"bases_m": [list(b) for b in candidate.bases], "bends": list(candidate.bends)}
+    out.update(candidate.report.to_dict() if candidate.report else {"infeasible": candidate.reason})
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m controllers.layout``: the base search behind the ``paper`` scenario, as a table."""
+    import argparse
+    import json
+
+    from cosim.scenario import load
+
+    parser = argparse.ArgumentParser(prog="python -m controllers.layout", description=main.__doc__)
+    parser.add_argument("--scenario", default="paper", help="scenario whose path is searched (default: paper)")
+    parser.add_argument("--json", action="store_true", help="print every candidate as JSON")
+    args = parser.parse_args(argv)
+    from cosim.run import block_configs
+
+    cfg = replace(block_configs(load(args.scenario)).trajectory, bases=None, q0=None)
+    xs = np.round(np.arange(0.08, 0.1201, 0.01), 3)
+    zs = np.round(np.arange(-0.17, -0.0899, 0.01), 3)
+    best, candidates = search_bases(cfg, xs, zs)
+    if args.json:
+        print(json.dumps([describe(c) for c in candidates], indent=1))
+    print(f"{'base 1 (m)':>16} {'bends':>8} {'max rel (rad)':>13} {'self (m)':>9} {'arms (m)':>9} "
+          f"{'sigma (m)':>9} {'reach':>6}")
+    for c in candidates:
+        r = c.report
+        mark = " <- best" if c is best else (" ok" if c.feasible(SEARCH_MAX_RELATIVE_ANGLE) else "")
+        if r is None:
+            print(f"{str(list(c.bases[0])):>16} {str(list(c.bends)):>8}  infeasible: {c.reason[:60]}")
+        else:
+            print(f"{str(list(c.bases[0])):>16} {str(list(c.bends)):>8} {r.max_relative_angle_rad:13.3f} "
+                  f"{r.min_self_clearance_m:9.3f} {r.min_arm_distance_m:9.3f} {r.min_singular_value_m:9.4f} "
+                  f"{r.max_reach:6.3f}{mark}")
+    print(f"best: bases {[list(b) for b in best.bases]} m, bend {list(best.bends)}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
