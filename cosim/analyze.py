@@ -105,10 +105,10 @@ def _h(scn: Scenario, gains: Any) -> tuple[np.ndarray, str]:
                         f"array, got shape {arr.shape}")
 
 
-def plant_parameter_vector(scn: Scenario, model: Any, traj_cfg: Any, gains: Any) -> np.ndarray:
+def plant_parameter_vector(scn: Scenario, model: Any, configs: Any) -> np.ndarray:
     """The plant's parameter vector as :func:`cosim.run.assemble` sets it for a run.
 
-    Geometry from the trajectory (bases, element length, start angles), the
+    Geometry from the trajectory (bases, element length), start angles from ``[start]``, the
     lightweight plant's ``M, C`` equal to the controller's, then
     ``plant.parameters`` on top (:func:`cosim.run.plant_parameters`).
 
@@ -118,10 +118,8 @@ def plant_parameter_vector(scn: Scenario, model: Any, traj_cfg: Any, gains: Any)
         The scenario.
     model : fmu_plant.model.PlantModel
         The plant model of ``plant.arm_model``.
-    traj_cfg : controllers.trajectory.TrajectoryConfig
-        The scenario's trajectory configuration.
-    gains : controllers.dsmc.DsmcGains
-        The scenario's gains.
+    configs : cosim.run.BlockConfigs
+        The scenario's block configurations (:func:`cosim.run.block_configs`).
 
     Returns
     -------
@@ -135,7 +133,7 @@ def plant_parameter_vector(scn: Scenario, model: Any, traj_cfg: Any, gains: Any)
     """
     from cosim.run import plant_parameters
 
-    params = plant_parameters(scn, traj_cfg, gains)
+    params = plant_parameters(scn, configs)
     vec = model.default_parameters()
     for name, value in params.items():
         if name not in model.param_index:
@@ -247,7 +245,7 @@ def _closed_loop(scn: Scenario, configs: Any, sector: tuple[float, float]) -> tu
     plant = d["plant"]
     gains, traj_cfg, force_base, load_cfg = configs.gains, configs.trajectory, configs.force, configs.load
     model = in_section("plant", lambda: PlantModel(ModelSpec(plant["arms"], plant["segments"], plant["arm_model"])))
-    p_vec = plant_parameter_vector(scn, model, traj_cfg, gains)
+    p_vec = plant_parameter_vector(scn, model, configs)
     lin = ClosedLoopLinearizer(model, p_vec, gains)
     analysis = d.get("analysis", {})
     n_points = int(analysis.get("points_per_cycle", 24))
@@ -1260,8 +1258,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Check conditions (20) and (23) for a scenario and write report.html and "
                                    "stability.json. Exit status: 0 all conditions hold, 1 a condition fails, "
                                    "2 bad input.")
-    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the run's scenario.toml with --run, "
-                                               "else the built-in paper scenario)")
+    p.add_argument("scenario", nargs="?", help="built-in scenario name or TOML file (default: the run's "
+                                               "scenario.toml with --run, else the built-in paper scenario)")
     p.add_argument("--run", metavar="DIR", help="a directory written by 'tentacle-cosim run': check the Lyapunov "
                                                  "function along it")
     p.add_argument("--out", default="analysis", help="output directory (default: ./analysis)")

@@ -31,6 +31,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from cosim.scenario import DEFAULT_SCENARIO, describe_builtins
+
+    rows = describe_builtins()
+    width = max(len(n) for n, _ in rows)
+    for name, text in rows:
+        mark = " (default)" if name == DEFAULT_SCENARIO else ""
+        print(f"{name:<{width}}  {text}{mark}")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from cosim.figures import render_all
 
@@ -43,7 +54,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``run``, ``plot`` and the commands of the analysis and sweep modules to ``sub``."""
     r = sub.add_parser("run", help="run a scenario (default: the paper scenario)", allow_abbrev=False)
-    r.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in paper scenario)")
+    r.add_argument("scenario", nargs="?",
+                   help="a built-in scenario name (see 'tentacle-cosim scenarios') or a TOML file (default: paper)")
     r.add_argument("--out", default="results", help="output directory (default: ./results)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set plant.parameters.object.m=1.4 (repeatable)")
@@ -52,6 +64,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--no-figures", action="store_true", help="skip the figures and the animation")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios", allow_abbrev=False,
+                       description="List the built-in scenarios, one line each: the name (for 'run', 'analyze', "
+                                   "'sweep' and a file's base = \"NAME\") and what it runs.")
+    s.set_defaults(func=_cmd_scenarios)
 
     p = sub.add_parser("plot", help="render the figures again from a saved run", allow_abbrev=False)
     p.add_argument("directory", help="a directory written by 'tentacle-cosim run'")

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +30,15 @@ class MetricSpec:
         The fuzzy scale factors G_e, G_de: the reach ball is taken in normalized units.
     reach_radius : float
         Radius of the ball around the origin of the normalized (e, de) plane.
+    v1, v2 : float
+        The followed element's Table 2 gains: ``gain_switch_time_s`` is the first
+        time its scheduled gain crosses ``(v1 + v2) / 2``.
+    n_segments : int
+        Elements per arm.
+    delta : float
+        Element length (m).
+    bases : tuple of (float, float)
+        Base of every arm (m), for the clearance metrics.
     """
 
     period_s: float
@@ -38,6 +48,11 @@ class MetricSpec:
     scale_e: float = 10.0
     scale_de: float = 10.0
     reach_radius: float = 0.01
+    v1: float = 0.5
+    v2: float = 10.0
+    n_segments: int = 7
+    delta: float = 0.06
+    bases: tuple[tuple[float, float], ...] = field(default=())
 
 
 def _col(names: Sequence[str], data: np.ndarray, name: str) -> np.ndarray:
@@ -72,25 +87,88 @@ def reach_time(t: np.ndarray, e: np.ndarray, de: np.ndarray, spec: MetricSpec) -
     return float(t[last + 1])
 
 
+def gain_switch_time(t: np.ndarray, k: np.ndarray, v1: float, v2: float) -> float | None:
+    """First time the scheduled gain ``k`` reaches ``(v1 + v2) / 2`` (None: never, or ``v1 = v2``)."""
+    if v1 == v2:
+        return None
+    mid = (v1 + v2) / 2
+    hit = np.flatnonzero((k - mid) * math.copysign(1.0, v2 - v1) >= 0)
+    return float(t[hit[0]]) if hit.size else None
+
+
+def cycle_repeat(t: np.ndarray, q: np.ndarray, period: float) -> float | None:
+    """Largest ``|q(c T) - q((c - 1) T)|`` over the run's whole cycles ``c`` (rad); None under one cycle.
+
+    ``q`` is ``(rows, signals)``; the values at ``c T`` are interpolated linearly
+    between the recorded steps (error ``h^2 max|q''| / 8``, 1e-7 rad at 1 ms).
+    """
+    cycles = int(math.floor((t[-1] - t[0]) / period + 1e-9))
+    if cycles < 1:
+        return None
+    at = [np.array([np.interp(t[0] + c * period, t, q[:, i]) for i in range(q.shape[1])])
+          for c in range(cycles + 1)]
+    return float(max(np.max(np.abs(at[c] - at[c - 1])) for c in range(1, cycles + 1)))
+
+
+def cycle_max(t: np.ndarray, err: np.ndarray, period: float, cycle: int) -> float | None:
+    """Largest ``err`` over cycle ``cycle`` (0-based); None if the run did not cover it."""
+    lo, hi = cycle * period, (cycle + 1) * period
+    sel = (t >= lo - 1e-12) & (t < hi - 1e-12)
+    if t[-1] < hi - 1e-6 or not np.any(sel):
+        return None
+    return float(err[sel].max())
+
+
+def posture_metrics(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[str, float | None]:
+    """Relative angles and clearances of the plant's arms over the run (:mod:`controllers.layout`)."""
+    from controllers.layout import arm_distance, relative_angles, self_clearance
+
+    n = spec.n_segments
+    q = np.stack([np.column_stack([_col(names, data, f"plant.arm{j}.q[{i}]") for i in range(1, n + 1)])
+                  for j in range(1, spec.n_arms + 1)], axis=1)  # (rows, arms, n)
+    out: dict[str, float | None] = {
+        "max_relative_angle_rad": float(np.abs(relative_angles(q)).max()) if n > 1 else 0.0,
+        "min_self_clearance_m": None, "min_arm_distance_m": None,
+    }
+    if len(spec.bases) == spec.n_arms:
+        bases = np.asarray(spec.bases, dtype=float)
+        clear = [float(self_clearance(q[:, j], bases[j], spec.delta).min()) for j in range(spec.n_arms)]
+        out["min_self_clearance_m"] = min(clear) if n > 2 else None
+        if spec.n_arms > 1:
+            out["min_arm_distance_m"] = min(
+                float(arm_distance(q[:, a], bases[a], q[:, b], bases[b], spec.delta).min())
+                for a in range(spec.n_arms) for b in range(a + 1, spec.n_arms))
+    return out
+
+
 def summarize(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[str, float | None]:
-    """The run metrics of ``summary.json`` (lengths in m, forces in N, times in s)."""
+    """The run metrics of ``summary.json`` (lengths in m, forces in N, times in s, angles in rad)."""
     t = data[:, 0]
     err = tracking_error(names, data)
     forces = [_col(names, data, f"plant.arm{j}.{c}") for j in range(1, spec.n_arms + 1) for c in ("F.x", "F.z")]
     desired = [_col(names, data, f"force.arm{j}.F_d.{c}") for j in range(1, spec.n_arms + 1) for c in ("x", "z")]
     e = _col(names, data, f"controller.arm{spec.arm}.e[{spec.element}]")
     de = _col(names, data, f"controller.arm{spec.arm}.de[{spec.element}]")
+    k = _col(names, data, f"controller.arm{spec.arm}.k[{spec.element}]")
+    q_d = np.column_stack([_col(names, data, f"trajectory.arm{j}.q_d[{i}]")
+                           for j in range(1, spec.n_arms + 1) for i in range(1, spec.n_segments + 1)])
     c1, c2 = cycle_rms(t, err, spec.period_s, 0), cycle_rms(t, err, spec.period_s, 1)
     return {
         "rms_error_cycle1_m": c1,
         "rms_error_cycle2_m": c2,
         "cycle2_over_cycle1": (c2 / c1) if c1 and c2 is not None else None,
+        "initial_error_m": float(err[0]),
         "max_error_m": float(err.max()),
+        "max_error_cycle1_m": cycle_max(t, err, spec.period_s, 0),
+        "max_error_cycle2_m": cycle_max(t, err, spec.period_s, 1),
         "final_error_m": float(err[-1]),
         "max_abs_force_N": float(np.max(np.abs(forces))),
         "max_abs_desired_force_N": float(np.max(np.abs(desired))),
         "max_constraint_drift_m": float(_col(names, data, "plant.constraint.residual").max()),
         "reach_time_s": reach_time(t, e, de, spec),
+        "gain_switch_time_s": gain_switch_time(t, k, spec.v1, spec.v2),
+        "ik_cycle_repeat_rad": cycle_repeat(t, q_d, spec.period_s),
+        **posture_metrics(names, data, spec),
         "simulated_time_s": float(t[-1] - t[0]),
         # the load estimator's last value; None when the run has no estimator
         "mass_estimate_final_kg": float(data[-1, 1 + names.index(MASS_ESTIMATE)]) if MASS_ESTIMATE in names else None,

@@ -6,6 +6,7 @@ Data path: scenario -> plant FMU (built, cached) -> master <-> blocks
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -71,12 +72,39 @@ def wire_by_name(blocks: dict[str, Any], order: list[str]) -> list[Connection]:
 
 @dataclass(frozen=True)
 class BlockConfigs:
-    """The validated configurations of a scenario's Python blocks."""
+    """The validated configurations of a scenario's Python blocks, and the plant's start angles."""
 
     trajectory: Any
     force: Any
     gains: Any
     load: Any  # LoadEstimatorConfig, or None when [load_estimation] is disabled
+    plant_q0: np.ndarray  # (n_arms, n_segments): the arms' start angles (rad); the trajectory's q0 is q_d(0)
+
+
+def start_angles(traj_cfg: Any, start: dict[str, Any]) -> tuple[Any, np.ndarray]:
+    """Apply ``[start]``: the trajectory with its ``q_d(0)``, and the plant's start angles.
+
+    ``ik = "periodic"`` puts ``q_d(0)`` on the IK's periodic orbit with the
+    arms bent as ``bend`` says (:func:`controllers.layout.periodic_start`);
+    ``"table3"`` keeps the paper's Table 3 angles. The plant starts with the
+    object at rest ``object_offset`` away from the path's start, the arms
+    solved for that pose (:func:`controllers.layout.offset_start`); a zero
+    offset starts it on the path, at ``q_d(0)``.
+    """
+    from dataclasses import replace
+
+    from controllers.layout import offset_start
+
+    if start["ik"] == "periodic":
+        if len(start["bend"]) != traj_cfg.n_arms:
+            raise ScenarioError(f"start.bend: expected {traj_cfg.n_arms} values (one per arm), "
+                                f"got {start['bend']}")
+        q_d0 = in_section("start", lambda: _cached_periodic_start(traj_cfg, tuple(start["bend"])))
+        traj_cfg = replace(traj_cfg, q0=tuple(map(tuple, q_d0)))
+    offset = start["object_offset"]
+    if any(offset):
+        return traj_cfg, in_section("start", lambda: offset_start(traj_cfg, traj_cfg.q0_array, offset))
+    return traj_cfg, traj_cfg.q0_array
 
 
 def block_configs(scn: Scenario) -> BlockConfigs:
@@ -94,8 +122,12 @@ def block_configs(scn: Scenario) -> BlockConfigs:
     d = scn.data
     k, n = d["plant"]["arms"], d["plant"]["segments"]
     length = d["object"]["length"]
+    traj = dict(d["trajectory"])
+    if traj.get("bases") == "from-q0":  # the bases that put the start tips on the object at its t = 0 pose
+        del traj["bases"]
     traj_cfg = in_section("trajectory", lambda: TrajectoryConfig.from_dict(
-        {**d["trajectory"], "n_arms": k, "n_segments": n, "object_length": length}))
+        {**traj, "n_arms": k, "n_segments": n, "object_length": length}))
+    traj_cfg, plant_q0 = start_angles(traj_cfg, d["start"])
     force_cfg = in_section("force_distribution", lambda: ForceDistributionConfig.from_dict(
         {**d["force_distribution"], "n_contacts": k, "object_length": length}))
     gains = in_section("controller.gains", lambda: DsmcGains.from_dict(
@@ -118,7 +150,7 @@ def block_configs(scn: Scenario) -> BlockConfigs:
         load_cfg = in_section("load_estimation", lambda: LoadEstimatorConfig(
             n_contacts=k, prior_mass=force_cfg.mass, g=force_cfg.g, time_constant=estimation["time_constant"],
             min_mass=estimation["min_mass"], max_mass=estimation["max_mass"]))
-    return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg)
+    return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg, plant_q0)
 
 
 def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None = None) -> Assembly:
@@ -147,7 +179,7 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
     ctrl = ctrl_cls(gains, name=CONTROLLER)
 
     bases = _bases(traj_cfg)
-    params = plant_parameters(scn, traj_cfg, gains)
+    params = plant_parameters(scn, configs)
     path = fmu_path or plant_fmu_path(scn)
     plant = FmuBlock(path, name=PLANT, parameters=params)
     blocks: dict[str, Block] = {TRAJECTORY: trajectory}
@@ -178,17 +210,19 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
     return Assembly(master, meta, float(sim["stop"]))
 
 
-def plant_parameters(scn: Scenario, traj_cfg: Any, gains: Any) -> dict[str, float]:
+def plant_parameters(scn: Scenario, configs: BlockConfigs) -> dict[str, float]:
     """The plant FMU's parameter values for a run of ``scn``, by FMU name.
 
     The plant gets the geometry the trajectory was planned on (bases, element
-    length, start angles: one source of truth), the lightweight plant's ``M, C``
-    equal the controller's model, and ``plant.parameters`` goes on top.
+    length: one source of truth) and the start angles of ``[start]``, the
+    lightweight plant's ``M, C`` equal the controller's model, and
+    ``plant.parameters`` goes on top.
     """
     d = scn.data
+    traj_cfg, gains = configs.trajectory, configs.gains
     k, n = d["plant"]["arms"], d["plant"]["segments"]
     bases = _bases(traj_cfg)
-    q0 = traj_cfg.q0_array
+    q0 = configs.plant_q0
     params: dict[str, float] = {"object.length": float(d["object"]["length"])}
     for j in range(1, k + 1):
         params[f"arm{j}.base.x"], params[f"arm{j}.base.z"] = map(float, bases[j - 1])
@@ -200,6 +234,13 @@ def plant_parameters(scn: Scenario, traj_cfg: Any, gains: Any) -> dict[str, floa
                 params[f"arm{j}.c[{i}]"] = float(gains.c[j - 1, i - 1])
     params.update({name: float(v) for name, v in d["plant"]["parameters"].items()})
     return params
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_periodic_start(traj_cfg: Any, bend: tuple[int, ...]) -> np.ndarray:
+    from controllers.layout import periodic_start
+
+    return periodic_start(traj_cfg, bend)
 
 
 def _bases(cfg: Any) -> np.ndarray:
@@ -287,7 +328,9 @@ def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, 
 def metric_spec(meta: dict[str, Any], scn: Scenario) -> MetricSpec:
     m = scn.data["metrics"]
     return MetricSpec(period_s=meta["period_s"], n_arms=meta["n_arms"], arm=m["arm"], element=m["element"],
-                      scale_e=meta["G_e"], scale_de=meta["G_de"], reach_radius=float(m["reach_radius"]))
+                      scale_e=meta["G_e"], scale_de=meta["G_de"], reach_radius=float(m["reach_radius"]),
+                      v1=meta["v1"], v2=meta["v2"], n_segments=meta["n_segments"], delta=meta["delta"],
+                      bases=tuple(tuple(b) for b in meta["bases"]))
 
 
 def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_progress: bool = True,

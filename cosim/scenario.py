@@ -1,6 +1,12 @@
 """Scenario files (TOML): one validated description of a whole run.
 
-The paper scenario ships as ``cosim/scenarios/paper.toml`` and is the default.
+Built-in scenarios ship under ``cosim/scenarios/`` and are named by their file
+stem (``paper``, ``paper-table3``, ...; :func:`builtin_names`); ``paper`` is
+the default. A scenario names the scenario it starts from with the top-level
+key ``base`` (default ``"paper"``; the ``paper`` file itself is the root) and
+gets that scenario's values for every key it leaves out. The top-level key
+``description`` is a one-line summary (``tentacle-cosim scenarios``).
+
 A bad file gets one error that names the key and what was expected, before
 anything is built, run or written. The sub-tables ``[trajectory]``,
 ``[controller.gains]`` and ``[force_distribution]`` are validated by the
@@ -18,7 +24,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-PAPER_SCENARIO = "paper.toml"
+DEFAULT_SCENARIO = "paper"
+#: Top-level keys that are not sections.
+TOP_LEVEL = ("base", "description")
+#: Keys of [trajectory] and [force_distribution] that other sections fix (the blocks get them from there).
+DERIVED_KEYS = {
+    "trajectory": {"n_arms": "plant.arms", "n_segments": "plant.segments", "object_length": "object.length",
+                   "q0": "start.ik (and the arms' start angles follow from [start])"},
+    "force_distribution": {"n_contacts": "plant.arms", "object_length": "object.length"},
+}
 
 
 class ScenarioError(ValueError):
@@ -91,6 +105,14 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "min_mass": (_NUM, _range(0, None, strict_lo=True), "a positive mass in kg"),
         "max_mass": (_NUM, _range(0, None, strict_lo=True), "a positive mass in kg"),
     },
+    "start": {
+        "ik": (str, _one_of("periodic", "table3"),
+               "'periodic' (q_d(0) on the IK's periodic orbit) or 'table3' (the paper's Table 3 angles)"),
+        "bend": (list, lambda v: len(v) > 0 and all(x in (-1, 1) and not isinstance(x, bool) for x in v),
+                 "a list of -1 (clockwise) or +1 (counter-clockwise), one per arm"),
+        "object_offset": (list, lambda v: len(v) == 2 and _finite_numbers(v, depth=1),
+                          "[dx, dz]: the object's start offset from the path's start in m"),
+    },
     "output": {
         "animation": (bool, lambda v: True, "true or false"),
     },
@@ -119,19 +141,93 @@ class Scenario:
         return dump_toml(self.data)
 
 
+def _builtin_dir() -> Any:
+    return resources.files("cosim").joinpath("scenarios")
+
+
+def builtin_names() -> list[str]:
+    """The names of the built-in scenarios (``paper`` first)."""
+    names = sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
+    return sorted(names, key=lambda n: (n != DEFAULT_SCENARIO, n))
+
+
+def builtin_text(name: str) -> str:
+    """The TOML text of the built-in scenario ``name``."""
+    if name not in builtin_names():
+        raise ScenarioError(f"scenario: expected a built-in scenario name {builtin_names()} or a TOML file, "
+                            f"got {name!r}")
+    return _builtin_dir().joinpath(f"{name}.toml").read_text()
+
+
 def default_text() -> str:
-    return resources.files("cosim").joinpath("scenarios", PAPER_SCENARIO).read_text()
+    """The TOML text of the default (``paper``) scenario."""
+    return builtin_text(DEFAULT_SCENARIO)
+
+
+def describe_builtins() -> list[tuple[str, str]]:
+    """``(name, description)`` of every built-in scenario."""
+    return [(n, str(tomllib.loads(builtin_text(n)).get("description", ""))) for n in builtin_names()]
+
+
+def _parse(text: str, where: str) -> dict[str, Any]:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: not valid TOML: {exc}") from exc
+    for key in TOP_LEVEL:
+        if key in data and not isinstance(data[key], str):
+            raise ScenarioError(f"{where}: {key}: expected a string, got {data[key]!r}")
+    return data
+
+
+def _read_file(path: Path) -> dict[str, Any]:
+    """Read a user's scenario file: an empty or non-text file is an error naming it."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"scenario {str(path)!r}: cannot be read: {exc.strerror}") from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"scenario {str(path)!r}: expected a UTF-8 TOML text file, got binary data "
+                            f"(byte {exc.start})") from exc
+    if "\x00" in text:
+        raise ScenarioError(f"scenario {str(path)!r}: expected a UTF-8 TOML text file, got binary data (NUL bytes)")
+    data = _parse(text, f"scenario {str(path)!r}")
+    if not any(k != "description" for k in data):
+        raise ScenarioError(f"scenario {str(path)!r}: the file sets nothing; expected at least a base or a "
+                            f"section (e.g. base = \"paper\")")
+    return data
+
+
+def _resolve(name: str, chain: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The full table of the built-in ``name``, its ``base`` chain merged under it."""
+    if name in chain:
+        raise ScenarioError(f"scenario {name!r}: base chain loops ({' -> '.join((*chain, name))})")
+    data = _parse(builtin_text(name), f"built-in scenario {name!r}")
+    return _over_base(data, (*chain, name))
+
+
+def _over_base(data: dict[str, Any], chain: tuple[str, ...]) -> dict[str, Any]:
+    base = data.get("base")
+    if base is None and chain[-1:] == (DEFAULT_SCENARIO,):
+        return {k: v for k, v in data.items() if k != "base"}  # the root
+    base_table = _resolve(base if base is not None else DEFAULT_SCENARIO, chain)
+    body = {k: v for k, v in data.items() if k not in TOP_LEVEL}
+    merged = _merge(base_table, body)
+    merged["description"] = data.get("description", base_table.get("description", ""))
+    return merged
 
 
 def _defaults() -> dict[str, Any]:
-    return tomllib.loads(default_text())
+    return _resolve(DEFAULT_SCENARIO)
 
 
 def _merge(base: dict[str, Any], over: Mapping[str, Any], path: str = "") -> dict[str, Any]:
     out = copy.deepcopy(base)
     for key, value in over.items():
         where = f"{path}{key}"
-        if path == "" and key not in SCHEMA and key not in DELEGATED:
+        if path == "" and key not in SCHEMA and key not in DELEGATED and key not in TOP_LEVEL:
             raise ScenarioError(f"{where}: unknown section; expected one of {sorted([*SCHEMA, *DELEGATED])}")
         if isinstance(value, Mapping) and isinstance(out.get(key), dict) and key not in ("parameters",):
             out[key] = _merge(out[key], value, where + ".")
@@ -145,9 +241,15 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any], path: str = "") -> dic
 def validate(data: Mapping[str, Any]) -> None:
     """Check every key of the sections this module owns (the rest when building)."""
     for section, keys in data.items():
+        if section in TOP_LEVEL:
+            continue
         if section in DELEGATED:
             if not isinstance(keys, Mapping):
                 raise ScenarioError(f"{section}: expected a table, got {type(keys).__name__}")
+            for key in keys:
+                if key in DERIVED_KEYS.get(section, {}):
+                    raise ScenarioError(f"{section}.{key}: set by {DERIVED_KEYS[section][key]}; "
+                                        "expected it absent here")
             continue
         if section not in SCHEMA:
             raise ScenarioError(f"{section}: unknown section; expected one of {sorted([*SCHEMA, *DELEGATED])}")
@@ -176,35 +278,64 @@ def validate(data: Mapping[str, Any]) -> None:
         raise ScenarioError(f"plant.fmu: expected an existing .fmu file, got {fmu!r}")
 
 
-def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Scenario:
-    """Load a scenario file over the paper defaults (None: the paper scenario itself).
+def load(scenario: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Load a scenario: a built-in name, a TOML file, or None (the ``paper`` scenario).
 
-    A scenario file may set any subset of keys; the rest keep the paper's values.
+    A file may set any subset of keys; the rest come from its ``base`` (default
+    ``paper``). ``overrides`` (from ``--set``) go on top.
     """
-    base = _defaults()
-    source = "paper scenario (built in)"
-    if path is not None:
-        p = Path(path)
+    if scenario is None:
+        name: str | None = DEFAULT_SCENARIO
+    elif isinstance(scenario, str) and scenario in builtin_names():
+        name = scenario
+    else:
+        name = None
+    if name is not None:
+        data = _resolve(name)
+        source = f"built-in scenario {name!r}"
+    else:
+        p = Path(scenario)
         if not p.is_file():
-            raise ScenarioError(f"scenario: expected an existing TOML file, got {str(path)!r}")
+            raise ScenarioError(f"scenario: expected a built-in scenario name {builtin_names()} or an existing "
+                                f"TOML file, got {str(scenario)!r}")
+        user = _read_file(p)
         try:
-            user = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{p}: not valid TOML: {exc}") from exc
-        base = _merge(base, user)
+            data = _over_base(user, ())
+        except ScenarioError as exc:
+            raise ScenarioError(f"scenario {str(p)!r}: {exc}") from exc
         source = str(p)
     if overrides:
-        base = _merge(base, overrides)
-    validate(base)
-    return Scenario(base, source)
+        data = _merge(data, overrides)
+    validate(data)
+    return Scenario(data, source)
+
+
+def key_target(key: str) -> tuple[tuple[str, ...], bool]:
+    """Where a ``--set``/``--grid`` key goes in the scenario, and whether it names an FMU parameter.
+
+    ``plant.parameters.NAME`` and ``controller.gains.NAME`` take the rest of the
+    key as the name; ``section.key`` of a scenario section is that key
+    (``object.length`` included); anything else (``object.m``, ``arm1.c[3]``,
+    ``g``, ``solver.h``) is an FMU parameter name, which the plant's model
+    description checks.
+    """
+    parts = key.split(".")
+    if len(parts) >= 3 and parts[:2] == ["plant", "parameters"]:
+        return ("plant", "parameters", ".".join(parts[2:])), True
+    if len(parts) >= 3 and parts[:2] == ["controller", "gains"]:
+        return ("controller", "gains", ".".join(parts[2:])), False
+    if len(parts) == 2 and parts[0] in (*SCHEMA, *DELEGATED):
+        if parts[0] != "object" or parts[1] in SCHEMA["object"]:
+            return (parts[0], parts[1]), False
+    return ("plant", "parameters", key), True
 
 
 def parse_set(assignments: list[str]) -> dict[str, Any]:
-    """``["object.length=0.25", "plant.parameters.object.m=1.4"]`` -> nested overrides.
+    """``["object.length=0.25", "object.m=1.4"]`` -> nested overrides.
 
     Values are read as TOML values (numbers, booleans, quoted strings); a bare
-    word is taken as a string. ``plant.parameters.<name>`` takes the rest of the
-    key as the FMU parameter name.
+    word is taken as a string. Keys resolve as :func:`key_target` says, the
+    same way ``sweep --grid`` keys do.
     """
     out: dict[str, Any] = {}
     for item in assignments:
@@ -216,20 +347,14 @@ def parse_set(assignments: list[str]) -> dict[str, Any]:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = text.strip()
-        parts = key.split(".")
-        section_schema = SCHEMA.get(parts[0], {}) if len(parts) == 2 else {}
-        if parts[-1] in section_schema and section_schema[parts[-1]][0] is str:
+        target, _ = key_target(key)
+        section_schema = SCHEMA.get(target[0], {}) if len(target) == 2 else {}
+        if target[-1] in section_schema and section_schema[target[-1]][0] is str:
             value = text.strip().strip('"')  # a string key: --set plant.fmi=3 means "3"
-        if parts[:2] == ["plant", "parameters"] and len(parts) > 2:
-            parts = ["plant", "parameters", ".".join(parts[2:])]
-        elif parts[:2] == ["controller", "gains"] and len(parts) > 2:
-            parts = ["controller", "gains", ".".join(parts[2:])]
-        if len(parts) < 2:
-            raise ScenarioError(f"--set {key}: expected section.key, got {key!r}")
         node = out
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
+        for part in target[:-1]:
+            node = node.setdefault(part, {})
+        node[target[-1]] = value
     return out
 
 

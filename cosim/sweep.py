@@ -114,7 +114,7 @@ from typing import Any
 import numpy as np
 
 from cosim.recorder import write_atomic, write_json
-from cosim.scenario import DELEGATED, SCHEMA, Scenario, ScenarioError, load, parse_set
+from cosim.scenario import SCHEMA, Scenario, ScenarioError, key_target, load, parse_set
 
 TABLE, UNITS, DEFINITION, FIGURE, RUNS = "sweep.csv", "sweep.units.json", "sweep.json", "sweep.png", "runs"
 STATUSES = ("ok", "diverged", "failed")
@@ -125,12 +125,20 @@ METRICS: dict[str, str] = {
     "rms_error_cycle1_m": "m",
     "rms_error_cycle2_m": "m",
     "cycle2_over_cycle1": "1",
+    "initial_error_m": "m",
     "max_error_m": "m",
+    "max_error_cycle1_m": "m",
+    "max_error_cycle2_m": "m",
     "final_error_m": "m",
     "max_abs_force_N": "N",
     "max_abs_desired_force_N": "N",
     "max_constraint_drift_m": "m",
     "reach_time_s": "s",
+    "gain_switch_time_s": "s",
+    "ik_cycle_repeat_rad": "rad",
+    "max_relative_angle_rad": "rad",
+    "min_self_clearance_m": "m",
+    "min_arm_distance_m": "m",
     "simulated_time_s": "s",
     "wall_time_s": "s",
     "real_time_factor": "1",
@@ -223,15 +231,7 @@ def target_of(key: str) -> tuple[tuple[str, ...], bool]:
     fmu_parameter : bool
         True when the value is an FMU parameter (``plant.parameters.NAME``).
     """
-    parts = key.split(".")
-    if len(parts) >= 3 and parts[:2] == ["plant", "parameters"]:
-        return ("plant", "parameters", ".".join(parts[2:])), True
-    if len(parts) >= 3 and parts[:2] == ["controller", "gains"]:
-        return ("controller", "gains", ".".join(parts[2:])), False
-    if len(parts) == 2 and (parts[0] in DELEGATED or (parts[0] in SCHEMA and parts[1] in SCHEMA[parts[0]])):
-        return (parts[0], parts[1]), False
-    # Anything else is taken as an FMU parameter name; the FMU's model description decides.
-    return ("plant", "parameters", key), True
+    return key_target(key)
 
 
 def parse_grid(option: str) -> Axis:
@@ -1225,7 +1225,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                "  tentacle-cosim sweep --grid object.m=0.8:1.4 --grid force_distribution.mu=0.8:1.2 \\\n"
                "                       --samples 100 --seed 1 --scheduler tcp://host:8786 --out mc\n"
                "exit status: 0 every run ok, 1 some run failed or diverged, 2 a bad option.")
-    s.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in paper scenario)")
+    s.add_argument("scenario", nargs="?", help="built-in scenario name or TOML file (default: paper)")
     s.add_argument("--grid", action="append", metavar="KEY=SPEC", required=True,
                    help="KEY=START:STOP:COUNT (inclusive) or KEY=V1,V2,...; several give the product; "
                         "with --samples a range is KEY=LO:HI. KEY: a scenario key (section.key) or an "

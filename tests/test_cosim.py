@@ -39,7 +39,8 @@ class _Gain(Block):
 
 @pytest.fixture(scope="module")
 def small_assembly():
-    scn = load(overrides={"simulation": {"stop": 0.05}, "controller": {"compare_conventional": False}})
+    # paper-table3 starts on the path: the orderings differ by the one-step delay of a slow motion only.
+    scn = load("paper-table3", {"simulation": {"stop": 0.05}, "controller": {"compare_conventional": False}})
     return scn, assemble(scn)
 
 
@@ -84,8 +85,9 @@ def test_load_estimate_holds_under_a_multirate_controller():
     The held-force rule pairs each step with the force under that step's torques (a trapezoid,
     which straddles the jumps, was off by 7e-4 kg here). 1e-4 kg: see the acceptance test below.
     """
-    scn = load(overrides={"simulation": {"stop": 3.0, "controller_every": 4},
-                          "plant": {"parameters": {"object.m": 1.4}}, "controller": {"compare_conventional": False}})
+    scn = load("paper-table3", {"simulation": {"stop": 3.0, "controller_every": 4},
+                                "plant": {"parameters": {"object.m": 1.4}},
+                                "controller": {"compare_conventional": False}, "load_estimation": {"enabled": True}})
     res = assemble(scn).master.run(3.0)
     assert res.completed, res.message
     late = res.data[:, 0] > 1.0
@@ -159,7 +161,7 @@ def test_delegated_sections_are_validated_by_their_blocks():
 
 
 def test_load_estimation_switch_adds_or_removes_the_load_block():
-    on = assemble(load(overrides={"simulation": {"stop": 0.01}}))
+    on = assemble(load(overrides={"simulation": {"stop": 0.01}, "load_estimation": {"enabled": True}}))
     off = assemble(load(overrides={"simulation": {"stop": 0.01}, "load_estimation": {"enabled": False}}))
     assert "load" in on.master.blocks and "load" not in off.master.blocks
     assert on.master.blocks["force"].inputs[-1] == "object.mass_estimate"
@@ -251,8 +253,8 @@ def test_divergence_stops_with_a_message_and_keeps_the_record(tmp_path):
 # -- the paper scenario (acceptance) ---------------------------------------------------
 
 
-def _run(mass: float, controller: str = "dsmc", estimation: bool = True) -> dict:
-    scn = load(overrides={"plant": {"parameters": {"object.m": mass}}, "controller": {"compare_conventional": False},
+def _run(mass: float, controller: str = "dsmc", estimation: bool = True, scenario: str = "paper-table3") -> dict:
+    scn = load(scenario, {"plant": {"parameters": {"object.m": mass}}, "controller": {"compare_conventional": False},
                           "load_estimation": {"enabled": estimation}})
     asm = assemble(scn, controller, plant_fmu_path(scn))
     res = run_assembly(asm, scn, controller, show_progress=False)
@@ -262,8 +264,8 @@ def _run(mass: float, controller: str = "dsmc", estimation: bool = True) -> dict
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mass", [0.8, 1.0, 1.4])
-def test_paper_scenario_dsmc_tracks_within_1mm_over_the_mass_range(mass):
-    """The issue's acceptance, with the coordinator still tuned for (and starting at) 1 kg."""
+def test_table3_scenario_dsmc_tracks_within_1mm_over_the_mass_range(mass):
+    """paper-table3 with estimation on, the coordinator still tuned for (and starting at) 1 kg."""
     s = _run(mass)
     assert s["rms_error_cycle2_m"] <= 1e-3
     assert s["rms_error_cycle2_m"] <= 0.1 * s["rms_error_cycle1_m"]
@@ -277,7 +279,7 @@ def test_paper_scenario_dsmc_tracks_within_1mm_over_the_mass_range(mass):
 
 @pytest.mark.slow
 def test_without_estimation_the_mass_error_is_a_steady_offset_within_1mm():
-    """The paper's law alone (issue 6's sweep criterion): within 1 mm, but the same in both cycles."""
+    """The paper's law alone on paper-table3: within 1 mm, but the same in both cycles."""
     s = _run(1.4, estimation=False)
     assert s["mass_estimate_final_kg"] is None
     assert s["rms_error_cycle2_m"] <= 1e-3
@@ -285,7 +287,7 @@ def test_without_estimation_the_mass_error_is_a_steady_offset_within_1mm():
 
 
 @pytest.mark.slow
-def test_dsmc_reaches_the_origin_before_the_conventional_controller():
+def test_table3_dsmc_reaches_the_origin_before_the_conventional_controller():
     dsmc, conv = _run(1.0), _run(1.0, "conventional")
     assert dsmc["reach_time_s"] is not None
     assert conv["reach_time_s"] is None or dsmc["reach_time_s"] < conv["reach_time_s"]
