@@ -94,8 +94,10 @@ def start_angles(traj_cfg: Any, start: dict[str, Any]) -> tuple[Any, np.ndarray]
     from dataclasses import replace
 
     from controllers.layout import offset_start
+    from controllers.trajectory import check_reach
 
     if start["ik"] == "periodic":
+        in_section("trajectory", lambda: check_reach(traj_cfg))
         if len(start["bend"]) != traj_cfg.n_arms:
             raise ScenarioError(f"start.bend: expected {traj_cfg.n_arms} values (one per arm), "
                                 f"got {start['bend']}")

@@ -157,7 +157,7 @@ def test_delegated_sections_are_validated_by_their_blocks():
     with pytest.raises(ScenarioError, match=r"\[force_distribution\].*mu"):
         assemble(load(overrides={"force_distribution": {"mu": 0.0}}))
     with pytest.raises(ScenarioError, match=r"load_estimation\.min_mass, max_mass: .*force_distribution\.mass"):
-        assemble(load(overrides={"load_estimation": {"min_mass": 2.0}}))
+        assemble(load(overrides={"load_estimation": {"enabled": True, "min_mass": 2.0}}))
 
 
 def test_load_estimation_switch_adds_or_removes_the_load_block():

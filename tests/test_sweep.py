@@ -170,7 +170,7 @@ def test_monte_carlo_samples_are_reproducible_and_inside_their_intervals():
     [
         ("object.mass=0.8,1.4", r"--grid object\.mass: expected a scenario key .* or an FMU parameter name.*"
                                 r"nearest: object\.m"),
-        ("simulation.stpo=1,2", r"--grid simulation\.stpo: .*nearest: simulation\.stop"),
+        ("simulation.stpo=1,2", r"--grid simulation\.stpo=1: simulation\.stpo: unknown key \(did you mean 'stop'\?\)"),
         ("object.m=-1,1", r"--grid object\.m: expected a value in \[1e-06, .*got -1"),
         ("simulation.step=0.5:2:3", r"--grid simulation\.step=1\.25: simulation\.step: expected a communication"),
         ("controller.gains.v2=-1,1", r"--grid controller\.gains\.v2=-1: .*v2"),
@@ -209,7 +209,8 @@ def test_an_unreachable_scheduler_writes_nothing(tmp_path):
 
 def test_a_run_returns_its_row_as_data_and_its_own_error_as_a_failed_row():
     """What a worker does for one point, in this process."""
-    plan = plan_sweep(None, ["trajectory.a=0.03,0.3"], ["simulation.stop=0.05"])
+    # paper-table3 plans its IK from Table 3 (no periodic start at plan time): a = 0.3 m fails in the run.
+    plan = plan_sweep("paper-table3", ["trajectory.a=0.03,0.3"], ["simulation.stop=0.05"])
     plant = plan.plants[plan.points[0].plant]
     rows = []
     for p in plan.points:
