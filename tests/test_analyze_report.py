@@ -171,7 +171,7 @@ def test_lyapunov_check_along_a_recorded_run(tmp_path) -> None:
     # slow error dynamics: the recorded dV/dt is the left derivative (A1.7) + hold term
     assert all(arm["identity_rel_rms"] < 0.05 for arm in conv["arms"])
     dsmc = runs["dsmc"]
-    assert dsmc["k_F"] == pytest.approx(2.5)
+    assert dsmc["k_F"] == pytest.approx((5 / 6) / scn.data["controller"]["gains"]["G_c"])
     assert all(arm["fraction_condition_21"] == 1.0 for arm in dsmc["arms"])  # nominal load: k_F >= |dH|
     html = (out / "report.html").read_text()
     assert "Lyapunov function along the recorded run" in html and 'data-figure="lyapunov"' in html

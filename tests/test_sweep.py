@@ -256,7 +256,9 @@ def test_figure_of_a_sample_over_a_categorical_first_key(tmp_path):
 def test_local_default_cluster_records_failed_runs_and_keeps_going(tmp_path):
     """The embedded local cluster (two processes); a point out of reach fails, the others run."""
     out = tmp_path / "sweep"
-    proc = _sweep_cli("--grid", "object.m=0.8:1.4:2", "--grid", "trajectory.a=0.03,0.3", "--workers", "2",
+    # paper-table3 plans from Table 3, so a = 0.3 m passes the plan and fails in the run (out of reach).
+    proc = _sweep_cli("paper-table3", "--grid", "object.m=0.8:1.4:2", "--grid", "trajectory.a=0.03,0.3",
+                      "--workers", "2",
                       "--keep-runs", "--out", str(out), *(x for s in SHORT for x in ("--set", s)))
     assert proc.returncode == 1, proc.stderr  # some runs failed
     header, rows = read_table(out)
