@@ -519,14 +519,24 @@ class _ArmLawController(Block):
         self._n_in = len(self.inputs)
         self._fast: CompiledFunction | None = None
         if backend == "compiled":
-            self._fast = compile_function(
-                casadi_law(self.n_arms, self.n_segments, self._with_fuzzy)
-            )
+            self._fast = compile_function(self._law_function())
             u_buf, p_buf = self._fast.input_buffers
-            p_buf[:, 0] = gains.parameter_vector()
+            p_buf[:, 0] = self._parameters()
             self._u_buf = u_buf[:, 0]
             self._y_buf = self._fast.output_buffers[0][:, 0]
             self._call = self._fast.call
+
+    def _law_function(self) -> ca.Function:
+        """The CasADi law ``(u, par) -> y`` this block generates to C."""
+        return casadi_law(self.n_arms, self.n_segments, self._with_fuzzy)
+
+    def _parameters(self) -> np.ndarray:
+        """The ``par`` vector of :meth:`_law_function`."""
+        return self.gains.parameter_vector()
+
+    def _reference(self, u: np.ndarray) -> np.ndarray:
+        """The ``backend="numpy"`` evaluation."""
+        return control_law(self.gains, u, self._with_fuzzy)
 
     def step(self, t: float, u: np.ndarray) -> np.ndarray:
         """Outputs ``T, e, de, s, k, uF`` at time ``t`` for the inputs ``u``.
@@ -545,7 +555,7 @@ class _ArmLawController(Block):
             buffer reused by the next call.
         """
         if self._fast is None:
-            return control_law(self.gains, u, self._with_fuzzy)
+            return self._reference(u)
         if len(u) != self._n_in:
             raise SignalError(f"{self.name}: expected {self._n_in} inputs, got {len(u)}")
         self._u_buf[:] = u

@@ -77,6 +77,7 @@ class BlockConfigs:
     force: Any
     gains: Any
     load: Any  # LoadEstimatorConfig, or None when [load_estimation] is disabled
+    arm: Any = None  # ArmModel (the controller's copy of model (1)) when controller.model = "plant"
 
 
 def block_configs(scn: Scenario) -> BlockConfigs:
@@ -118,7 +119,12 @@ def block_configs(scn: Scenario) -> BlockConfigs:
         load_cfg = in_section("load_estimation", lambda: LoadEstimatorConfig(
             n_contacts=k, prior_mass=force_cfg.mass, g=force_cfg.g, time_constant=estimation["time_constant"],
             min_mass=estimation["min_mass"], max_mass=estimation["max_mass"]))
-    return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg)
+    arm_cfg = None
+    if d["controller"]["model"] == "plant":
+        from controllers.model_based import ArmModel
+
+        arm_cfg = in_section("controller.arm", lambda: ArmModel.from_dict(d["controller"]["arm"], k, n))
+    return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg, arm_cfg)
 
 
 def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None = None) -> Assembly:
@@ -143,8 +149,14 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
     step = float(sim["step"])
     trajectory = in_section("trajectory", lambda: TrajectoryBlock(traj_cfg, dt=step))
     force = ForceDistribution(force_cfg, mass_input=configs.load is not None)
-    ctrl_cls = DsmcController if kind == "dsmc" else ConventionalController
-    ctrl = ctrl_cls(gains, name=CONTROLLER)
+    if configs.arm is not None:
+        from controllers.model_based import ModelBasedConventionalController, ModelBasedDsmcController
+
+        mb_cls = ModelBasedDsmcController if kind == "dsmc" else ModelBasedConventionalController
+        ctrl: Block = mb_cls(gains, configs.arm, name=CONTROLLER)
+    else:
+        ctrl_cls = DsmcController if kind == "dsmc" else ConventionalController
+        ctrl = ctrl_cls(gains, name=CONTROLLER)
 
     bases = _bases(traj_cfg)
     params = plant_parameters(scn, traj_cfg, gains)
@@ -160,7 +172,7 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
                     every={CONTROLLER: sim["controller_every"]})
     j, i = metrics["arm"], metrics["element"]
     meta = {
-        "controller": kind,
+        "controller": kind, "controller_model": d["controller"]["model"],
         "arm_model": plant_cfg["arm_model"],
         "n_arms": k, "n_segments": n, "delta": float(traj_cfg.delta),
         "object_length": length, "bases": bases.tolist(),
@@ -183,21 +195,34 @@ def plant_parameters(scn: Scenario, traj_cfg: Any, gains: Any) -> dict[str, floa
 
     The plant gets the geometry the trajectory was planned on (bases, element
     length, start angles: one source of truth), the lightweight plant's ``M, C``
-    equal the controller's model, and ``plant.parameters`` goes on top.
+    equal the controller's model, the distributed plant's element masses and damping
+    are the FMU's defaults; both times ``plant.arm_mass_scale`` and
+    ``plant.arm_damping_scale`` (the true arm against the controller's copy), and
+    ``plant.parameters`` goes on top.
     """
     d = scn.data
     k, n = d["plant"]["arms"], d["plant"]["segments"]
     bases = _bases(traj_cfg)
     q0 = traj_cfg.q0_array
+    mass_scale = float(d["plant"].get("arm_mass_scale", 1.0))
+    damping_scale = float(d["plant"].get("arm_damping_scale", 1.0))
     params: dict[str, float] = {"object.length": float(d["object"]["length"])}
+    fmu_defaults: dict[str, float] = {}
+    if d["plant"]["arm_model"] == "distributed" and (mass_scale != 1.0 or damping_scale != 1.0):
+        from fmu_plant.model import ModelSpec, parameters
+
+        fmu_defaults = {p.name: p.start for p in parameters(ModelSpec(k, n, "distributed"))}
     for j in range(1, k + 1):
         params[f"arm{j}.base.x"], params[f"arm{j}.base.z"] = map(float, bases[j - 1])
         params[f"arm{j}.delta"] = float(traj_cfg.delta)
         for i in range(1, n + 1):
             params[f"arm{j}.q0[{i}]"] = float(q0[j - 1, i - 1])
             if d["plant"]["arm_model"] == "lightweight":
-                params[f"arm{j}.m[{i}]"] = float(gains.m[j - 1, i - 1])
-                params[f"arm{j}.c[{i}]"] = float(gains.c[j - 1, i - 1])
+                params[f"arm{j}.m[{i}]"] = float(gains.m[j - 1, i - 1]) * mass_scale
+                params[f"arm{j}.c[{i}]"] = float(gains.c[j - 1, i - 1]) * damping_scale
+            elif fmu_defaults:
+                params[f"arm{j}.m[{i}]"] = fmu_defaults[f"arm{j}.m[{i}]"] * mass_scale
+                params[f"arm{j}.c[{i}]"] = fmu_defaults[f"arm{j}.c[{i}]"] * damping_scale
     params.update({name: float(v) for name, v in d["plant"]["parameters"].items()})
     return params
 

@@ -70,6 +70,9 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "fmi": (str, _one_of("2", "3"), "'2' or '3'"),
         "fmu": (str, lambda v: True, "a path to an .fmu file, or '' to build one"),
         "parameters": (dict, lambda v: True, "a table of FMU parameter values"),
+        "arm_mass_scale": (_NUM, _range(0, 100, strict_lo=True),
+                           "a factor in (0, 100] on the distributed arms' element masses"),
+        "arm_damping_scale": (_NUM, _range(0, 100), "a factor in [0, 100] on the distributed arms' damping"),
     },
     "object": {
         "length": (_NUM, _range(0, 10, strict_lo=True), "a positive length in m"),
@@ -78,6 +81,8 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "type": (str, _one_of("dsmc", "conventional"), "'dsmc' or 'conventional'"),
         "compare_conventional": (bool, lambda v: True, "true or false"),
         "gains": (dict, lambda v: True, "a table of controller gains"),
+        "model": (str, _one_of("auto", "constant", "plant"), "'auto', 'constant' or 'plant'"),
+        "arm": (dict, lambda v: True, "a table of the controller's arm model (m, c, g)"),
     },
     "metrics": {
         "arm": (int, _range(1, 4), "an arm number 1..4"),
@@ -196,7 +201,31 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
     if overrides:
         base = _merge(base, overrides)
     validate(base)
-    return Scenario(base, source)
+    return Scenario(derive_defaults(base), source)
+
+
+#: Plant solver for the distributed-mass arms, unless ``plant.parameters`` sets it (see derive_defaults).
+DISTRIBUTED_SOLVER = {"solver.method": 0.0, "solver.h": 5e-4}
+
+
+def derive_defaults(data: Mapping[str, Any]) -> dict[str, Any]:
+    """Resolve the values that follow from other keys; the scenario as run shows the result.
+
+    * ``controller.model = "auto"``: ``"plant"`` (feed-forward from the controller's copy of
+      model (1), :mod:`controllers.model_based`) for ``plant.arm_model = "distributed"``,
+      ``"constant"`` (the paper's law) for ``"lightweight"``.
+    * ``plant.arm_model = "distributed"``: the solver settings of :data:`DISTRIBUTED_SOLVER`
+      for those ``plant.parameters`` not set.
+    """
+    out = copy.deepcopy(dict(data))
+    distributed = out["plant"]["arm_model"] == "distributed"
+    if out["controller"].get("model", "auto") == "auto":
+        out["controller"]["model"] = "plant" if distributed else "constant"
+    if distributed:
+        params = out["plant"].setdefault("parameters", {})
+        for name, value in DISTRIBUTED_SOLVER.items():
+            params.setdefault(name, value)
+    return out
 
 
 def parse_set(assignments: list[str]) -> dict[str, Any]:
