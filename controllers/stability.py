@@ -639,9 +639,14 @@ class ClosedLoopLinearizer:
         The model's parameter vector (order of ``model.params``).
     gains : DsmcGains
         Controller gains (``m, c, delta, G_e, G_de`` are used; ``k`` is given per call).
+    arm : controllers.model_based.ArmModel, optional
+        With it, the law is the model-based one of
+        :func:`controllers.model_based.casadi_model_based_law` (feed-forward from this
+        copy of model (1)) instead of the paper's.
     """
 
-    def __init__(self, model: Any, plant_parameters: object, gains: DsmcGains) -> None:
+    def __init__(self, model: Any, plant_parameters: object, gains: DsmcGains, arm: Any = None) -> None:
+        self.arm = arm
         if not isinstance(gains, DsmcGains):
             raise TypeError(f"gains: expected DsmcGains, got {type(gains).__name__}")
         spec = model.spec
@@ -697,7 +702,13 @@ class ClosedLoopLinearizer:
         par = ca.SX.sym("par", self.gains.parameter_vector().size)
         p = ca.SX.sym("p", self.p.size)
         d = ca.SX.sym("d", nq)
-        law = casadi_law(self.n_arms, self.n_segments, with_fuzzy=False)
+        if self.arm is None:
+            law = casadi_law(self.n_arms, self.n_segments, with_fuzzy=False)
+        else:
+            from controllers.model_based import casadi_model_based_law
+
+            law = casadi_model_based_law(self.n_arms, self.n_segments, with_fuzzy=False)
+            par = ca.SX.sym("par", law.size1_in(1))
         u_ctrl = ca.vertcat(x[:nq], x[npos:npos + nq], ref)
         torque = law(u_ctrl, par)[:nq]
         xdot = self.model.rhs(x, torque + d, p)
@@ -716,7 +727,8 @@ class ClosedLoopLinearizer:
         k = np.broadcast_to(np.asarray(k_eff, dtype=float), (self.n_arms, self.n_segments))
         if not np.all(np.isfinite(k)) or np.any(k <= 0):
             raise StabilityError(f"k_eff: expected finite gains > 0, got {np.asarray(k_eff).tolist()}")
-        return self.gains.replace(k_conv=k.copy()).parameter_vector()
+        vec = self.gains.replace(k_conv=k.copy()).parameter_vector()
+        return vec if self.arm is None else np.concatenate([vec, self.arm.parameter_vector()])
 
     def _check(self, x: object, ref: object) -> tuple[np.ndarray, np.ndarray]:
         x_a = np.asarray(x, dtype=float).ravel()

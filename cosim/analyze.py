@@ -46,7 +46,6 @@ import io
 import json
 import math
 import sys
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -248,7 +247,7 @@ def _closed_loop(scn: Scenario, configs: Any, sector: tuple[float, float]) -> tu
     gains, traj_cfg, force_base, load_cfg = configs.gains, configs.trajectory, configs.force, configs.load
     model = in_section("plant", lambda: PlantModel(ModelSpec(plant["arms"], plant["segments"], plant["arm_model"])))
     p_vec = plant_parameter_vector(scn, model, traj_cfg, gains)
-    lin = ClosedLoopLinearizer(model, p_vec, gains)
+    lin = ClosedLoopLinearizer(model, p_vec, gains, arm=configs.arm)
     analysis = d.get("analysis", {})
     n_points = int(analysis.get("points_per_cycle", 24))
     period = traj_cfg.period if math.isfinite(traj_cfg.period) else 1.0
@@ -257,7 +256,12 @@ def _closed_loop(scn: Scenario, configs: Any, sector: tuple[float, float]) -> tu
     mus = [float(force_base.mu)] + [float(m) for m in analysis.get("compare_mu", [])
                                     if not math.isclose(float(m), force_base.mu)]
     notes: list[str] = []
-    if plant["arm_model"] != "lightweight":
+    if configs.arm is not None:
+        notes.append("controller.model = 'plant': the law adds feed-forward from the controller's copy of model (1) "
+                     "([controller.arm]: inertia M(q), gravity and velocity terms, position loop omega = "
+                     f"{configs.arm.omega:g} rad/s; controllers/model_based.py). The fuzzy DSMC is linearized with "
+                     "its equivalent gains on s, normalized like k (M(q) k / m_nom).")
+    elif plant["arm_model"] != "lightweight":
         notes.append("The plant is the distributed-mass model (1) while the controller is designed on model (10): "
                      "x_d(t) is not a solution of this closed loop, and the Jacobians are taken there as they are.")
     true_mass = float(plant["parameters"].get("object.m", model.default_parameters()[model.param_index["object.m"]]))
@@ -369,6 +373,23 @@ def _lyapunov_runs(run_dir: Path, scn: Scenario) -> list[dict[str, Any]]:
     return runs
 
 
+def _per_element_gains(scn: Scenario, configs: Any) -> Any:
+    """The model-based law's per-element parameters in the form of model (10) (conditions (20), (23)).
+
+    See :func:`controllers.model_based.equivalent_gains`: inertia ``M_ii(q_d)`` (smallest along
+    the path) of the controller's arm copy, its damping, and the gains scaled by ``M_ii / m_nom``.
+    """
+    from controllers.model_based import equivalent_gains
+    from controllers.trajectory import desired_joint_trajectory
+
+    traj_cfg = configs.trajectory
+    n_points = int(scn.data.get("analysis", {}).get("points_per_cycle", 24))
+    period = traj_cfg.period if math.isfinite(traj_cfg.period) else 1.0
+    times = np.linspace(0.0, period, n_points, endpoint=False)
+    traj = in_section("trajectory", lambda: desired_joint_trajectory(traj_cfg, times, backend="casadi"))
+    return equivalent_gains(configs.gains, configs.arm, traj.q)
+
+
 def analyze_scenario(scn: Scenario, run_dir: Path | None = None, strict: bool = False,
                      figures: bool = True) -> Analysis:
     """Analyze a scenario (and a recorded run); see the module docstring.
@@ -399,6 +420,8 @@ def analyze_scenario(scn: Scenario, run_dir: Path | None = None, strict: bool = 
 
     configs = block_configs(scn)
     gains, traj_cfg = configs.gains, configs.trajectory
+    if configs.arm is not None:
+        gains = _per_element_gains(scn, configs)
     h, h_source = _h(scn, gains)
     ga = in_section("analysis", lambda: analyze_gains(gains, h))
     sector = fuzzy_sector()
@@ -1223,7 +1246,9 @@ def write_report(a: Analysis, out: Path) -> tuple[Path, Path]:
 # CLI
 # ---------------------------------------------------------------------------
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    overrides: Mapping[str, Any] = parse_set(args.set or [])
+    overrides: dict[str, Any] = parse_set(args.set or [])
+    if args.arm_model:
+        overrides.setdefault("plant", {})["arm_model"] = args.arm_model
     path = args.scenario
     if path is None and args.run is not None and (Path(args.run) / "scenario.toml").is_file():
         path = Path(args.run) / "scenario.toml"
@@ -1267,6 +1292,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="analysis", help="output directory (default: ./analysis)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set controller.gains.v2=8 (repeatable)")
+    p.add_argument("--arm-model", choices=["lightweight", "distributed"],
+                   help="override plant.arm_model (distributed: the model-based controller, see controller.model)")
     p.add_argument("--strict", action="store_true",
                    help="also count the A2.2 poles and the closed-loop linearization at the scenario's mu")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict line")
