@@ -426,6 +426,12 @@ def analyze_scenario(scn: Scenario, run_dir: Path | None = None, strict: bool = 
     ga = in_section("analysis", lambda: analyze_gains(gains, h))
     sector = fuzzy_sector()
     cases, notes, alpha = _closed_loop(scn, configs, sector)
+    if configs.arm is not None:
+        m_eff = gains.m
+        notes.append("Conditions (20), (23) and the A2.2 element dynamics use the model-based law's per-element "
+                     "parameters: m_i = the smallest inertia M_ii(q_d) of the controller's arm copy along the path "
+                     f"({float(m_eff.min()):.3g}..{float(m_eff.max()):.3g} kg m^2), its damping c_i, and the gains "
+                     f"scaled by m_i / m_nom (m_nom = {float(configs.gains.m.flat[0]):g} kg m^2).")
     lyap = _lyapunov_runs(run_dir, scn) if run_dir is not None else []
     a = Analysis(scenario=scn, gains=gains, h=h, h_source=h_source, gains_analysis=ga,
                  controllers_run=_controllers_run(scn), sector=sector, period=traj_cfg.period, alpha=alpha,

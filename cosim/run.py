@@ -123,7 +123,7 @@ def block_configs(scn: Scenario) -> BlockConfigs:
     if d["controller"]["model"] == "plant":
         from controllers.model_based import ArmModel
 
-        arm_cfg = in_section("controller.arm", lambda: ArmModel.from_dict(d["controller"]["arm"], k, n))
+        arm_cfg = in_section("controller.arm", lambda: ArmModel.from_dict(d["controller"].get("arm", {}), k, n))
     return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg, arm_cfg)
 
 
