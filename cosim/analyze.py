@@ -368,6 +368,7 @@ def _lyapunov_runs(run_dir: Path, scn: Scenario) -> list[dict[str, Any]]:
                               gains.v2 + fuzzy_sector()[1] * gains.G_de / gains.G_c))
         ratio = float(np.max((gains.c + k_fast) * h_step / gains.m))
         runs.append({"directory": str(directory), "controller": controller, "arms": arms, "fast_step_ratio": ratio,
+                     "controller_model": run_scn.data["controller"].get("model", "constant"),
                      "identity_exact": exact, "k_F": float(np.max(k_f)),
                      "true_mass_kg": meta.get("true_mass_kg"), "nominal_mass_kg": meta.get("nominal_mass_kg")})
     return runs
@@ -1122,10 +1123,16 @@ def _lyapunov_section(a: Analysis) -> str:
                 f"<td>{100 * s['fraction_dV_within_paper_bound']:.1f} %</td>"
                 f"<td>{100 * s['fraction_condition_21']:.1f} %</td></tr>")
     dirs = ", ".join(_e(r["directory"]) for r in a.lyapunov)
+    caveat = ""
+    if any(r.get("controller_model") == "plant" for r in a.lyapunov):
+        caveat = ("<p class='na'>The run's controller is model-based (<code>controller.model = \"plant\"</code>): "
+                  "V below is the paper's &frac12; s<sup>T</sup> M s with the constant M of model (10), not the "
+                  "function &frac12; s<sup>T</sup> M&#770;(q) s of the model-based law, and (A1.7) does not hold "
+                  "for it; the columns are shown for comparison only.</p>")
     masses = {(r.get("true_mass_kg"), r.get("nominal_mass_kg")) for r in a.lyapunov}
     mass_text = "; ".join(f"true load {_num(t)} kg, nominal {_num(n)} kg" for t, n in masses if t is not None)
     return (
-        "<h2 id='lyap'>Lyapunov function along the recorded run</h2>"
+        "<h2 id='lyap'>Lyapunov function along the recorded run</h2>" + caveat +
         f"<p>Run: {dirs}{' (' + mass_text + ')' if mass_text else ''}. What is checked, at every recorded sample: "
         "V = &frac12; s<sup>T</sup> M s from the recorded s and the controller's M, and dV/dt by backward "
         "differences; the identity (A1.7) <code>-s^T (K - M sigma + C) s - s^T dH + s^T u_F</code> from the "
