@@ -46,7 +46,6 @@ import io
 import json
 import math
 import sys
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -246,7 +245,7 @@ def _closed_loop(scn: Scenario, configs: Any, sector: tuple[float, float]) -> tu
     gains, traj_cfg, force_base, load_cfg = configs.gains, configs.trajectory, configs.force, configs.load
     model = in_section("plant", lambda: PlantModel(ModelSpec(plant["arms"], plant["segments"], plant["arm_model"])))
     p_vec = plant_parameter_vector(scn, model, configs)
-    lin = ClosedLoopLinearizer(model, p_vec, gains)
+    lin = ClosedLoopLinearizer(model, p_vec, gains, arm=configs.arm)
     analysis = d.get("analysis", {})
     n_points = int(analysis.get("points_per_cycle", 24))
     period = traj_cfg.period if math.isfinite(traj_cfg.period) else 1.0
@@ -255,7 +254,12 @@ def _closed_loop(scn: Scenario, configs: Any, sector: tuple[float, float]) -> tu
     mus = [float(force_base.mu)] + [float(m) for m in analysis.get("compare_mu", [])
                                     if not math.isclose(float(m), force_base.mu)]
     notes: list[str] = []
-    if plant["arm_model"] != "lightweight":
+    if configs.arm is not None:
+        notes.append("controller.model = 'plant': the law adds feed-forward from the controller's copy of model (1) "
+                     "([controller.arm]: inertia M(q), gravity and velocity terms, position loop omega = "
+                     f"{configs.arm.omega:g} rad/s; controllers/model_based.py). The fuzzy DSMC is linearized with "
+                     "its equivalent gains on s, normalized like k (M(q) k / m_nom).")
+    elif plant["arm_model"] != "lightweight":
         notes.append("The plant is the distributed-mass model (1) while the controller is designed on model (10): "
                      "x_d(t) is not a solution of this closed loop, and the Jacobians are taken there as they are.")
     true_mass = float(plant["parameters"].get("object.m", model.default_parameters()[model.param_index["object.m"]]))
@@ -362,9 +366,27 @@ def _lyapunov_runs(run_dir: Path, scn: Scenario) -> list[dict[str, Any]]:
                               gains.v2 + fuzzy_sector()[1] * gains.G_de / gains.G_c))
         ratio = float(np.max((gains.c + k_fast) * h_step / gains.m))
         runs.append({"directory": str(directory), "controller": controller, "arms": arms, "fast_step_ratio": ratio,
+                     "controller_model": run_scn.data["controller"].get("model", "constant"),
                      "identity_exact": exact, "k_F": float(np.max(k_f)),
                      "true_mass_kg": meta.get("true_mass_kg"), "nominal_mass_kg": meta.get("nominal_mass_kg")})
     return runs
+
+
+def _per_element_gains(scn: Scenario, configs: Any) -> Any:
+    """The model-based law's per-element parameters in the form of model (10) (conditions (20), (23)).
+
+    See :func:`controllers.model_based.equivalent_gains`: inertia ``M_ii(q_d)`` (smallest along
+    the path) of the controller's arm copy, its damping, and the gains scaled by ``M_ii / m_nom``.
+    """
+    from controllers.model_based import equivalent_gains
+    from controllers.trajectory import desired_joint_trajectory
+
+    traj_cfg = configs.trajectory
+    n_points = int(scn.data.get("analysis", {}).get("points_per_cycle", 24))
+    period = traj_cfg.period if math.isfinite(traj_cfg.period) else 1.0
+    times = np.linspace(0.0, period, n_points, endpoint=False)
+    traj = in_section("trajectory", lambda: desired_joint_trajectory(traj_cfg, times, backend="casadi"))
+    return equivalent_gains(configs.gains, configs.arm, traj.q)
 
 
 def analyze_scenario(scn: Scenario, run_dir: Path | None = None, strict: bool = False,
@@ -397,10 +419,18 @@ def analyze_scenario(scn: Scenario, run_dir: Path | None = None, strict: bool = 
 
     configs = block_configs(scn)
     gains, traj_cfg = configs.gains, configs.trajectory
+    if configs.arm is not None:
+        gains = _per_element_gains(scn, configs)
     h, h_source = _h(scn, gains)
     ga = in_section("analysis", lambda: analyze_gains(gains, h))
     sector = fuzzy_sector()
     cases, notes, alpha = _closed_loop(scn, configs, sector)
+    if configs.arm is not None:
+        m_eff = gains.m
+        notes.append("Conditions (20), (23) and the A2.2 element dynamics use the model-based law's per-element "
+                     "parameters: m_i = the smallest inertia M_ii(q_d) of the controller's arm copy along the path "
+                     f"({float(m_eff.min()):.3g}..{float(m_eff.max()):.3g} kg m^2), its damping c_i, and the gains "
+                     f"scaled by m_i / m_nom (m_nom = {float(configs.gains.m.flat[0]):g} kg m^2).")
     lyap = _lyapunov_runs(run_dir, scn) if run_dir is not None else []
     a = Analysis(scenario=scn, gains=gains, h=h, h_source=h_source, gains_analysis=ga,
                  controllers_run=_controllers_run(scn), sector=sector, period=traj_cfg.period, alpha=alpha,
@@ -1091,10 +1121,16 @@ def _lyapunov_section(a: Analysis) -> str:
                 f"<td>{100 * s['fraction_dV_within_paper_bound']:.1f} %</td>"
                 f"<td>{100 * s['fraction_condition_21']:.1f} %</td></tr>")
     dirs = ", ".join(_e(r["directory"]) for r in a.lyapunov)
+    caveat = ""
+    if any(r.get("controller_model") == "plant" for r in a.lyapunov):
+        caveat = ("<p class='na'>The run's controller is model-based (<code>controller.model = \"plant\"</code>): "
+                  "V below is the paper's &frac12; s<sup>T</sup> M s with the constant M of model (10), not the "
+                  "function &frac12; s<sup>T</sup> M&#770;(q) s of the model-based law, and (A1.7) does not hold "
+                  "for it; the columns are shown for comparison only.</p>")
     masses = {(r.get("true_mass_kg"), r.get("nominal_mass_kg")) for r in a.lyapunov}
     mass_text = "; ".join(f"true load {_num(t)} kg, nominal {_num(n)} kg" for t, n in masses if t is not None)
     return (
-        "<h2 id='lyap'>Lyapunov function along the recorded run</h2>"
+        "<h2 id='lyap'>Lyapunov function along the recorded run</h2>" + caveat +
         f"<p>Run: {dirs}{' (' + mass_text + ')' if mass_text else ''}. What is checked, at every recorded sample: "
         "V = &frac12; s<sup>T</sup> M s from the recorded s and the controller's M, and dV/dt by backward "
         "differences; the identity (A1.7) <code>-s^T (K - M sigma + C) s - s^T dH + s^T u_F</code> from the "
@@ -1221,7 +1257,9 @@ def write_report(a: Analysis, out: Path) -> tuple[Path, Path]:
 # CLI
 # ---------------------------------------------------------------------------
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    overrides: Mapping[str, Any] = parse_set(args.set or [])
+    overrides: dict[str, Any] = parse_set(args.set or [])
+    if args.arm_model:
+        overrides.setdefault("plant", {})["arm_model"] = args.arm_model
     path = args.scenario
     if path is None and args.run is not None and (Path(args.run) / "scenario.toml").is_file():
         path = Path(args.run) / "scenario.toml"
@@ -1265,6 +1303,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="analysis", help="output directory (default: ./analysis)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set controller.gains.v2=8 (repeatable)")
+    p.add_argument("--arm-model", choices=["lightweight", "distributed"],
+                   help="override plant.arm_model (distributed: the model-based controller, see controller.model)")
     p.add_argument("--strict", action="store_true",
                    help="also count the A2.2 poles and the closed-loop linearization at the scenario's mu")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict line")

@@ -84,6 +84,9 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "fmi": (str, _one_of("2", "3"), "'2' or '3'"),
         "fmu": (str, lambda v: True, "a path to an .fmu file, or '' to build one"),
         "parameters": (dict, lambda v: True, "a table of FMU parameter values"),
+        "arm_mass_scale": (_NUM, _range(0, 100, strict_lo=True),
+                           "a factor in (0, 100] on the distributed arms' element masses"),
+        "arm_damping_scale": (_NUM, _range(0, 100), "a factor in [0, 100] on the distributed arms' damping"),
     },
     "object": {
         "length": (_NUM, _range(0, 10, strict_lo=True), "a positive length in m"),
@@ -92,6 +95,8 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "type": (str, _one_of("dsmc", "conventional"), "'dsmc' or 'conventional'"),
         "compare_conventional": (bool, lambda v: True, "true or false"),
         "gains": (dict, lambda v: True, "a table of controller gains"),
+        "model": (str, _one_of("auto", "constant", "plant"), "'auto', 'constant' or 'plant'"),
+        "arm": (dict, lambda v: True, "a table of the controller's arm model (m, c, g)"),
     },
     "metrics": {
         "arm": (int, _range(1, 4), "an arm number 1..4"),
@@ -307,13 +312,13 @@ def load(scenario: str | Path | None = None, overrides: Mapping[str, Any] | None
     if overrides:
         data = _merge(data, overrides)
     validate(data)
-    return Scenario(data, source)
+    return Scenario(derive_defaults(data), source)
 
 
 def key_target(key: str) -> tuple[tuple[str, ...], bool]:
     """Where a ``--set``/``--grid`` key goes in the scenario, and whether it names an FMU parameter.
 
-    ``plant.parameters.NAME`` and ``controller.gains.NAME`` take the rest of the
+    ``plant.parameters.NAME``, ``controller.gains.NAME`` and ``controller.arm.NAME`` take the rest of the
     key as the name; ``section.key`` of a scenario section is that key
     (``object.length`` included); anything else (``object.m``, ``arm1.c[3]``,
     ``g``, ``solver.h``) is an FMU parameter name, which the plant's model
@@ -322,12 +327,36 @@ def key_target(key: str) -> tuple[tuple[str, ...], bool]:
     parts = key.split(".")
     if len(parts) >= 3 and parts[:2] == ["plant", "parameters"]:
         return ("plant", "parameters", ".".join(parts[2:])), True
-    if len(parts) >= 3 and parts[:2] == ["controller", "gains"]:
-        return ("controller", "gains", ".".join(parts[2:])), False
+    if len(parts) >= 3 and parts[:2] in (["controller", "gains"], ["controller", "arm"]):
+        return ("controller", parts[1], ".".join(parts[2:])), False
     if len(parts) == 2 and parts[0] in (*SCHEMA, *DELEGATED):
         if parts[0] != "object" or parts[1] in SCHEMA["object"]:
             return (parts[0], parts[1]), False
     return ("plant", "parameters", key), True
+
+
+#: Plant solver for the distributed-mass arms, unless ``plant.parameters`` sets it (see derive_defaults).
+DISTRIBUTED_SOLVER = {"solver.method": 0.0, "solver.h": 5e-4}
+
+
+def derive_defaults(data: Mapping[str, Any]) -> dict[str, Any]:
+    """Resolve the values that follow from other keys; the scenario as run shows the result.
+
+    * ``controller.model = "auto"``: ``"plant"`` (feed-forward from the controller's copy of
+      model (1), :mod:`controllers.model_based`) for ``plant.arm_model = "distributed"``,
+      ``"constant"`` (the paper's law) for ``"lightweight"``.
+    * ``plant.arm_model = "distributed"``: the solver settings of :data:`DISTRIBUTED_SOLVER`
+      for those ``plant.parameters`` not set.
+    """
+    out = copy.deepcopy(dict(data))
+    distributed = out["plant"]["arm_model"] == "distributed"
+    if out["controller"].get("model", "auto") == "auto":
+        out["controller"]["model"] = "plant" if distributed else "constant"
+    if distributed:
+        params = out["plant"].setdefault("parameters", {})
+        for name, value in DISTRIBUTED_SOLVER.items():
+            params.setdefault(name, value)
+    return out
 
 
 def parse_set(assignments: list[str]) -> dict[str, Any]:
