@@ -61,14 +61,15 @@ sigma) + omega^2) e = 0`` (per unit inertia, with the ``C`` terms): the
 paper's switching line is no longer invariant, the DSMC's robust term and
 scheduling act on top of a stiff computed-torque loop.
 
-The position loop's command is bounded by ``a_max`` (rad/s^2, default 100):
+The position loop's command is bounded by ``a_max`` (rad/s^2, default 300):
 ``omega^2`` turns the paper scenario's 0.1 rad start error into 5800 rad/s^2,
 torques of 225 N m and contact forces of 593 N in the first milliseconds
-(measured). While tracking (``|e| ~ 1e-6`` rad, a command of 0.06 rad/s^2) the
-bound is inactive, so the linearization and the steady-state figures are
-those of the unbounded loop; in the reaching phase the element approaches the
-path at the bounded acceleration (measured on ``paper``: ``|F|`` 13.3 N,
-cycle-2 RMS unchanged to 1e-15 m; ``a_max`` = 30: 10.6 N, 300: 26.5 N).
+(measured). The bound must stay above what tracking needs, static offsets
+included: the extra load or arm weight the feed-forward does not know is held
+by ``omega^2 e``. Measured on ``paper`` (distributed, paper's law): at 1.4 kg
+``a_max = 100`` binds and leaves 32 mm in cycle 2, 300 gives 0.133 mm like
+the unbounded loop, with ``|F|`` 30.5 N (unbounded 126 N); at 1.4 kg with the
+arm 1.2x heavier 0.166 mm against 0.163 mm unbounded, ``|F|`` 34 N.
 
 The controller's arm copy (``[controller.arm]``) is its own: element masses
 ``m`` (kg), damping ``c`` (N m s/rad) and ``g`` (m/s^2), default the plant's
@@ -109,7 +110,7 @@ ELEMENT_MASS_KG = 0.5
 ELEMENT_DAMPING = 0.05
 OMEGA = 240.0
 ZETA = 0.25
-A_MAX = 100.0
+A_MAX = 300.0
 
 
 @dataclass(frozen=True, eq=False)

@@ -203,3 +203,61 @@ def test_linearized_distributed_loop_is_stable_on_its_solution(plant_model) -> N
         assert c.sweep.solution_residual < 1e-6  # x_d(t) solves the loop: the feed-forward is the plant's model
     eq = _per_element_gains(scn, configs)
     assert np.all(eq.margins(0.0)["20:v1"] > 0)
+
+
+# -- acceptance on the built-in scenarios --------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["paper", "paper-table3"])
+def test_run_arm_model_distributed_alone_meets_the_issue(tmp_path, scenario) -> None:
+    """``tentacle-cosim run SCENARIO --arm-model distributed``: derived defaults, both controllers to the end."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", scenario, "--arm-model", "distributed",
+                           "--out", str(out), "-q", "--no-figures"], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["meta"]["controller_model"] == "plant"
+    as_run = (out / "scenario.toml").read_text()
+    assert 'model = "plant"' in as_run and '"solver.h" = 0.0005' in as_run
+    assert s["max_abs_force_N"] <= 50.0 and s["max_constraint_drift_m"] <= 1e-6
+    assert s["rms_error_cycle2_m"] <= 1e-3 and s["rms_error_cycle2_m"] <= 0.1 * s["rms_error_cycle1_m"]
+    conv = s["conventional"]
+    assert conv["completed"], conv["message"]  # the README says the baseline runs to the end on model (1)
+
+
+def _distributed(overrides: dict) -> dict:
+    from cosim.metrics import summarize
+    from cosim.run import assemble, metric_spec, run_assembly
+
+    base = {"plant": {"arm_model": "distributed"}, "controller": {"compare_conventional": False}}
+    for key, value in overrides.items():
+        base.setdefault(key, {}).update(value)
+    scn = load("paper", base)
+    asm = assemble(scn)
+    res = run_assembly(asm, scn, "test", show_progress=False)
+    assert res.completed, res.message
+    return summarize(res.names, res.data, metric_spec(asm.meta, scn))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mass", [0.8, 1.4])
+@pytest.mark.parametrize("estimation", [False, True])
+def test_distributed_paper_over_the_load_range(mass, estimation) -> None:
+    s = _distributed({"plant": {"parameters": {"object.m": mass}}, "load_estimation": {"enabled": estimation}})
+    assert s["rms_error_cycle2_m"] <= 1e-3 and s["max_abs_force_N"] <= 50.0 and s["max_constraint_drift_m"] <= 1e-6
+    if estimation:
+        assert s["rms_error_cycle2_m"] <= 0.1 * s["rms_error_cycle1_m"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale, mass", [(0.8, 0.8), (1.2, 1.4)])
+def test_distributed_paper_with_arm_model_error(scale, mass) -> None:
+    """The true element masses and damping off the controller's copy, with the load off the coordinator's."""
+    s = _distributed({"plant": {"arm_mass_scale": scale, "arm_damping_scale": scale, "parameters": {"object.m": mass}},
+                      "load_estimation": {"enabled": False}})
+    assert s["rms_error_cycle2_m"] <= 1e-3 and s["max_abs_force_N"] <= 50.0
