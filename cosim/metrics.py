@@ -147,9 +147,9 @@ def summarize(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[
     err = tracking_error(names, data)
     forces = [_col(names, data, f"plant.arm{j}.{c}") for j in range(1, spec.n_arms + 1) for c in ("F.x", "F.z")]
     desired = [_col(names, data, f"force.arm{j}.F_d.{c}") for j in range(1, spec.n_arms + 1) for c in ("x", "z")]
-    e = _col(names, data, f"controller.arm{spec.arm}.e[{spec.element}]")
-    de = _col(names, data, f"controller.arm{spec.arm}.de[{spec.element}]")
-    k = _col(names, data, f"controller.arm{spec.arm}.k[{spec.element}]")
+    # A user's controller need not publish e, de and k: the metrics that read them are then None.
+    followed = [f"controller.arm{spec.arm}.{f}[{spec.element}]" for f in ("e", "de", "k")]
+    e, de, k = (_col(names, data, n) if n in names else None for n in followed)
     q_d = np.column_stack([_col(names, data, f"trajectory.arm{j}.q_d[{i}]")
                            for j in range(1, spec.n_arms + 1) for i in range(1, spec.n_segments + 1)])
     c1, c2 = cycle_rms(t, err, spec.period_s, 0), cycle_rms(t, err, spec.period_s, 1)
@@ -165,8 +165,8 @@ def summarize(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[
         "max_abs_force_N": float(np.max(np.abs(forces))),
         "max_abs_desired_force_N": float(np.max(np.abs(desired))),
         "max_constraint_drift_m": float(_col(names, data, "plant.constraint.residual").max()),
-        "reach_time_s": reach_time(t, e, de, spec),
-        "gain_switch_time_s": gain_switch_time(t, k, spec.v1, spec.v2),
+        "reach_time_s": reach_time(t, e, de, spec) if e is not None and de is not None else None,
+        "gain_switch_time_s": gain_switch_time(t, k, spec.v1, spec.v2) if k is not None else None,
         "ik_cycle_repeat_rad": cycle_repeat(t, q_d, spec.period_s),
         **posture_metrics(names, data, spec),
         "simulated_time_s": float(t[-1] - t[0]),

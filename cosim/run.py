@@ -173,8 +173,10 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
     k, n = plant_cfg["arms"], plant_cfg["segments"]
     length = d["object"]["length"]
     kind = controller or d["controller"]["type"]
-    if kind not in ("dsmc", "conventional"):
-        raise ScenarioError(f"controller: expected 'dsmc' or 'conventional', got {kind!r}")
+    from cosim.user_blocks import is_user_type
+
+    if kind not in ("dsmc", "conventional") and not is_user_type(kind):
+        raise ScenarioError(f"controller: expected 'dsmc', 'conventional' or 'module:Class', got {kind!r}")
 
     configs = block_configs(scn)
     traj_cfg, force_cfg, gains = configs.trajectory, configs.force, configs.gains
@@ -183,7 +185,9 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
     step = float(sim["step"])
     trajectory = in_section("trajectory", lambda: TrajectoryBlock(traj_cfg, dt=step))
     force = ForceDistribution(force_cfg, mass_input=configs.load is not None)
-    if configs.arm is not None:
+    if is_user_type(kind):
+        ctrl = _user_controller(scn, kind, configs, step)
+    elif configs.arm is not None:
         from controllers.model_based import ModelBasedConventionalController, ModelBasedDsmcController
 
         mb_cls = ModelBasedDsmcController if kind == "dsmc" else ModelBasedConventionalController
@@ -222,6 +226,23 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
         "step_s": step, "fmu": str(path),
     }
     return Assembly(master, meta, float(sim["stop"]))
+
+
+def _user_controller(scn: Scenario, kind: str, configs: BlockConfigs, step: float) -> Block:
+    """The scenario's own controller class (``controller.type = "module:Class"``), named ``controller``."""
+    from cosim.user_blocks import ControllerContext, make_controller
+
+    d = scn.data
+    gains = configs.gains
+    context = ControllerContext(n_arms=d["plant"]["arms"], n_segments=d["plant"]["segments"],
+                                delta=float(configs.trajectory.delta),
+                                step=step * d["simulation"]["controller_every"],
+                                m=np.array(gains.m), c=np.array(gains.c), bases=_bases(configs.trajectory))
+    source = Path(scn.source)
+    block = make_controller(kind, dict(d["controller"].get("options", {})), context,
+                            source.parent if source.is_file() else Path.cwd())
+    block.name = CONTROLLER
+    return block
 
 
 def plant_parameters(scn: Scenario, configs: BlockConfigs) -> dict[str, float]:
@@ -367,18 +388,19 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     fmu = plant_fmu_path(scn)
     asm = assemble(scn, kind, fmu)
     spec = metric_spec(asm.meta, scn)
-    result = run_assembly(asm, scn, f"{kind} run", show_progress)
+    result = run_assembly(asm, scn, f"{kind.rpartition(':')[2]} run", show_progress)
     extra: dict[str, Any] = {}
     baseline = None
-    if kind == "dsmc" and scn.data["controller"]["compare_conventional"]:
+    label = "user" if kind not in ("dsmc", "conventional") else kind  # reach_time_user_s for a user's controller
+    if kind != "conventional" and scn.data["controller"]["compare_conventional"]:
         base_asm = assemble(scn, "conventional", fmu)
         base_res = run_assembly(base_asm, scn, "conventional run", show_progress)
         baseline = save_run(out / "conventional", base_res, base_asm.meta, scn, spec)
         extra["reach_time_conventional_s"] = baseline.get("reach_time_s")
         extra["conventional"] = {k: v for k, v in baseline.items() if k != "meta"}
     summary = save_run(out, result, asm.meta, scn, spec, extra={
-        f"reach_time_{kind}_s": None, **extra})
-    summary[f"reach_time_{kind}_s"] = summary.get("reach_time_s")
+        f"reach_time_{label}_s": None, **extra})
+    summary[f"reach_time_{label}_s"] = summary.get("reach_time_s")
     write_json(out / "summary.json", summary)
     if figures and len(result.data) > 1:
         from cosim.figures import render_all

@@ -58,6 +58,12 @@ def _one_of(*options: str):
     return lambda v: v in options
 
 
+def _user_type(v: str) -> bool:
+    from cosim.user_blocks import is_user_type
+
+    return is_user_type(v)
+
+
 def _finite_numbers(v: Any, depth: int, positive: bool = False) -> bool:
     """A finite number, or a (nested, up to ``depth``) list of finite numbers."""
     if isinstance(v, bool):
@@ -92,7 +98,9 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "length": (_NUM, _range(0, 10, strict_lo=True), "a positive length in m"),
     },
     "controller": {
-        "type": (str, _one_of("dsmc", "conventional"), "'dsmc' or 'conventional'"),
+        "type": (str, lambda v: v in ("dsmc", "conventional") or _user_type(v),
+                 "'dsmc', 'conventional' or a block class 'module:Class' / 'file.py:Class'"),
+        "options": (dict, lambda v: True, "a table of keyword arguments of the controller.type class"),
         "compare_conventional": (bool, lambda v: True, "true or false"),
         "gains": (dict, lambda v: True, "a table of controller gains"),
         "model": (str, _one_of("auto", "constant", "plant"), "'auto', 'constant' or 'plant'"),
@@ -278,6 +286,10 @@ def validate(data: Mapping[str, Any]) -> None:
     for name, value in params.items():
         if isinstance(value, bool) or not isinstance(value, _NUM) or not math.isfinite(value):
             raise ScenarioError(f"plant.parameters.{name}: expected a finite number, got {value!r}")
+    ctrl = data.get("controller", {})
+    if ctrl.get("options") and ctrl.get("type") in ("dsmc", "conventional"):
+        raise ScenarioError(f"controller.options: only for a controller.type class ('module:Class'), "
+                            f"got controller.type = {ctrl['type']!r}; the built-in controllers take controller.gains")
     fmu = data.get("plant", {}).get("fmu", "")
     if fmu and not Path(fmu).is_file():
         raise ScenarioError(f"plant.fmu: expected an existing .fmu file, got {fmu!r}")
