@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from fmu_plant.cache import BuildError, cache_root, compile_shared, content_key
+from fmu_plant.cache import HIDDEN_FLAGS, BuildError, cache_root, compile_shared, compiler, content_key
 from fmu_plant.model import ModelSpec, PlantModel
 from fmu_plant.variables import (
     DERIVATIVE,
@@ -44,6 +45,9 @@ FMI_VERSIONS = ("2", "3")
 WRAPPER_SOURCES = {"2": ["core.c", "fmi2_wrapper.c"], "3": ["core.c", "fmi3_wrapper.c"]}
 GENERATED_SOURCES = ["model_functions.c", "model_data.c"]
 HEADERS = ["core.h"]
+# Our own C (the wrapper, the core and the rendered model data) must compile
+# without a warning; the CasADi-generated model_functions.c keeps its own flags.
+STRICT_FLAGS = ("-Wall", "-Wextra", "-Werror")
 GENERATED_HEADERS = ["model_functions.h", "model_data.h"]
 
 
@@ -221,12 +225,22 @@ def _c_source(name: str) -> str:
     return resources.files("fmu_plant").joinpath("c", name).read_text()
 
 
+def check_warnings(sources: list[Path], include_dirs: list[Path]) -> None:
+    """Compile ``sources`` with ``STRICT_FLAGS`` (syntax only); raise BuildError on any warning."""
+    cmd = [compiler(), "-std=c99", "-fsyntax-only", *STRICT_FLAGS, *(f"-I{d}" for d in include_dirs)]
+    for source in sources:
+        proc = subprocess.run([*cmd, str(source)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"{source.name} does not compile cleanly with {' '.join(STRICT_FLAGS)}:\n{proc.stderr}")
+
+
 def build_fmu(
     spec: ModelSpec,
     fmi_version: str = "2",
     output: Path | None = None,
     *,
     force: bool = False,
+    extra_flags: tuple[str, ...] = (),
 ) -> BuiltFmu:
     """Build (or fetch from the cache) the plant FMU for ``spec``.
 
@@ -240,7 +254,11 @@ def build_fmu(
         Where to copy the FMU; the cached file is returned when omitted.
     force : bool
         Rebuild even when the cache holds an identical FMU.
+    extra_flags : tuple of str
+        Further compiler flags for the FMU binary (sanitizers, coverage); part of the cache key.
     """
+    if isinstance(extra_flags, str) or not all(isinstance(f, str) for f in extra_flags):
+        raise TypeError(f"extra_flags: expected a tuple of strings, got {extra_flags!r}")
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"fmi_version: expected one of {FMI_VERSIONS}, got {fmi_version!r}")
     if fmi_version == "3" and not resources.files("fmu_plant").joinpath("c", "fmi3_wrapper.c").is_file():
@@ -256,7 +274,8 @@ def build_fmu(
         renderer = [resources.files("fmu_plant").joinpath(name).read_text()
                     for name in ("build.py", "variables.py", "fmi3.py")]
         key = content_key([fmi_version, repr(spec), generated, *wrapper.values(), *renderer,
-                           platform_folder(fmi_version), "build-v1"])
+                           platform_folder(fmi_version), "build-v2",
+                           *HIDDEN_FLAGS, *STRICT_FLAGS, *extra_flags])
         guid = "{" + str(uuid.UUID(key.ljust(32, "0")[:32])) + "}"
         table = variable_table(model)
         data_h, data_c = render_model_data(model, table, guid, sizes)
@@ -278,7 +297,9 @@ def build_fmu(
                 md = render_model_description_fmi3(model, table, guid)
                 (tmp / "buildDescription.xml").write_text(render_build_description(sources))
             lib = tmp / (MODEL_IDENTIFIER + shared_library_suffix())
-            compile_shared([tmp / s for s in sources], lib, [tmp, fmi_include_dir(fmi_version)])
+            include_dirs = [tmp, fmi_include_dir(fmi_version)]
+            check_warnings([tmp / s for s in sources if s != "model_functions.c"], include_dirs)
+            compile_shared([tmp / s for s in sources], lib, include_dirs, hidden=True, extra_flags=extra_flags)
             _zip_fmu(cached_path, md, lib, tmp, sources, fmi_version)
     if output is not None:
         output = Path(output)

@@ -48,14 +48,36 @@ def compiler() -> str:
     raise BuildError("no C compiler found: expected $CC, cc or gcc on the PATH")
 
 
+# Symbols of a library built with ``hidden=True``: only what the sources mark
+# visibility("default") (the FMI headers do for the fmi2*/fmi3* entry points) is
+# exported, CasADi's export macro is emptied, and -Bsymbolic binds the exported
+# functions' own calls inside the library even when another library loaded with
+# RTLD_GLOBAL exports the same names.
+HIDDEN_FLAGS = ("-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=", "-Wl,-Bsymbolic")
+
+
 def compile_shared(
-    sources: list[Path], output: Path, include_dirs: Iterable[Path] = (), opt: str = "-O2"
+    sources: list[Path],
+    output: Path,
+    include_dirs: Iterable[Path] = (),
+    opt: str = "-O2",
+    *,
+    hidden: bool = False,
+    extra_flags: Iterable[str] = (),
 ) -> None:
-    """Compile C ``sources`` into the shared library ``output`` (written atomically)."""
+    """Compile C ``sources`` into the shared library ``output`` (written atomically).
+
+    ``hidden=True`` exports only the symbols the sources declare with default
+    visibility (see ``HIDDEN_FLAGS``); the default exports every external symbol,
+    which ctypes-loaded CasADi functions need. ``extra_flags`` go to the compiler
+    after the others (sanitizers, coverage).
+    """
     output.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=output.parent)
     os.close(fd)
-    cmd = [compiler(), opt, "-shared", "-fPIC", "-std=c99", "-fvisibility=default"]
+    cmd = [compiler(), opt, "-shared", "-fPIC", "-std=c99"]
+    cmd += list(HIDDEN_FLAGS) if hidden else ["-fvisibility=default"]
+    cmd += list(extra_flags)
     cmd += [f"-I{d}" for d in include_dirs]
     cmd += [str(s) for s in sources] + ["-o", tmp, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
