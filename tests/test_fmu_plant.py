@@ -413,9 +413,9 @@ def test_reset_returns_to_the_instantiated_state(plant_fmu, tmp_path):
     for k in range(10):
         s.doStep(k * 0.01, 0.01)
     s.reset()
-    assert s.getReal([vr["object.m"], vr["arm1.T[1]"]]) == [1.0, 0.0]  # start values again
     s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
+    s.enterInitializationMode()  # fmi2GetReal is not allowed in the instantiated state (FMI 2.0)
+    assert s.getReal([vr["object.m"], vr["arm1.T[1]"]]) == [1.0, 0.0]  # start values again
     s.exitInitializationMode()
     fresh = _slave(path, unzip, "fresh")
     assert s.getReal([vr["arm1.q[1]"], vr["object.x"]]) == fresh.getReal([vr["arm1.q[1]"], vr["object.x"]])

@@ -2,6 +2,7 @@
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "core.h"
@@ -43,8 +44,62 @@ void core_reset(Core *c, const char *name, CoreLogger logger, void *env, int log
 
 void core_restart(Core *c) {
     char name[sizeof c->name]; /* core_reset clears c->name before it copies the name in */
+    CoreStateNode *states = c->states; /* the importer still holds these */
     memcpy(name, c->name, sizeof name);
     core_reset(c, name, c->logger, c->logger_env, c->logging_on);
+    c->states = states;
+}
+
+/* ---- FMU states ----------------------------------------------------------- */
+
+static int single_known_phase(int phase) {
+    return phase > 0 && phase <= PHASE_STEP_FAILED && (phase & (phase - 1)) == 0;
+}
+
+const char *core_state_problem(const CoreState *s) {
+    if (!s) return "null state";
+    if (s->magic != STATE_MAGIC || s->size != sizeof(CoreState)) return "not a state of this FMU (magic or size)";
+    if (!single_known_phase(s->phase)) return "unknown phase";
+    if (!isfinite(s->time)) return "time is not finite";
+    if (!core_finite(s->x, MODEL_NX)) return "a state is not finite";
+    if (!core_finite(s->u, MODEL_NU)) return "an input is not finite";
+    for (int i = 0; i < MODEL_NP; i++) {
+        /* also false for NaN */
+        if (!(s->p[i] >= MODEL_PARAM_MIN[i] && s->p[i] <= MODEL_PARAM_MAX[i])) return "a parameter is outside its min/max";
+    }
+    return NULL;
+}
+
+CoreState *core_state_new(Core *c) {
+    CoreStateNode *n = (CoreStateNode *)calloc(1, sizeof *n);
+    if (!n) return NULL;
+    n->owner = c;
+    n->next = c->states;
+    if (c->states) c->states->prev = n;
+    c->states = n;
+    return &n->s;
+}
+
+int core_state_owned(const Core *c, const void *s) {
+    for (const CoreStateNode *n = c->states; n; n = n->next) {
+        if ((const void *)n == s) return 1;
+    }
+    return 0;
+}
+
+int core_state_free(Core *c, void *s) {
+    CoreStateNode *n = (CoreStateNode *)s;
+    if (!core_state_owned(c, s)) return 0;
+    if (n->prev) n->prev->next = n->next;
+    else c->states = n->next;
+    if (n->next) n->next->prev = n->prev;
+    memset(n, 0, sizeof *n);
+    free(n);
+    return 1;
+}
+
+void core_free_states(Core *c) {
+    while (c->states) core_state_free(c, c->states);
 }
 
 int core_phase_allowed(Core *c, int allowed, const char *function) {
@@ -126,6 +181,11 @@ CoreStatus core_outputs(Core *c) {
     if (c->y_valid) return CORE_OK;
     if (call_fn(c, (GeneratedFn)tp_out, "outputs", c->s.x, c->s.u, c->s.p, NULL, c->y, NULL) != CORE_OK)
         return CORE_ERROR;
+    if (!core_finite(c->y, MODEL_NY)) {
+        core_log(c, CORE_ERROR, "logStatusError",
+                 "outputs are not finite at t = %g (the states or inputs are out of the model's range)", c->s.time);
+        return CORE_ERROR;
+    }
     c->y_valid = 1;
     return CORE_OK;
 }
@@ -205,33 +265,50 @@ CoreStatus core_set_states(Core *c, const double *x, size_t nx) {
     return CORE_OK;
 }
 
-CoreStatus core_do_step(Core *c, double t, double h) {
+CoreStatus core_check_step(Core *c, double t, double h, const char *function) {
     double hmax = c->s.p[MODEL_P_SOLVER_H];
     int implicit = c->s.p[MODEL_P_SOLVER_METHOD] >= 0.5;
-    long n_sub;
-    double dt;
+    double cap = implicit ? CORE_MAX_STEPS_IMPLICIT : CORE_MAX_STEPS_EXPLICIT;
+    double n_sub;
     if (!isfinite(h) || h <= 0.0) {
-        core_log(c, CORE_ERROR, "logStatusError", "doStep: expected a positive finite step size, got %g", h);
+        core_log(c, CORE_ERROR, "logStatusError", "%s: expected a positive finite step size, got %g", function, h);
         return CORE_ERROR;
     }
     if (!isfinite(t) || fabs(t - c->s.time) > 1e-9 * (1.0 + fabs(t)) + 1e-12) {
         core_log(c, CORE_ERROR, "logStatusError",
-                 "doStep: expected currentCommunicationPoint = %.17g (the FMU's time), got %.17g", c->s.time, t);
+                 "%s: expected currentCommunicationPoint = %.17g (the FMU's time), got %.17g", function, c->s.time, t);
         return CORE_ERROR;
     }
     if (!core_finite(c->s.u, MODEL_NU)) {
-        core_log(c, CORE_ERROR, "logStatusError", "doStep: inputs are not finite");
+        core_log(c, CORE_ERROR, "logStatusError", "%s: inputs are not finite", function);
         return CORE_ERROR;
     }
-    n_sub = (long)ceil(h / hmax - 1e-9);
+    if (!(hmax >= MODEL_PARAM_MIN[MODEL_P_SOLVER_H] && hmax <= MODEL_PARAM_MAX[MODEL_P_SOLVER_H])) {
+        core_log(c, CORE_ERROR, "logStatusError", "%s: solver.h = %g is outside [%g, %g]", function, hmax,
+                 MODEL_PARAM_MIN[MODEL_P_SOLVER_H], MODEL_PARAM_MAX[MODEL_P_SOLVER_H]);
+        return CORE_ERROR;
+    }
+    n_sub = ceil(h / hmax - 1e-9); /* compared as a double: never converted while it may overflow */
+    if (!(n_sub <= cap)) {
+        core_log(c, CORE_ERROR, "logStatusError",
+                 "%s: step size %g needs %.3g internal steps of solver.h = %g, more than the %.0f allowed per call "
+                 "with solver.method = %s (take communication steps of at most %g s, or raise solver.h)",
+                 function, h, n_sub, hmax, cap, implicit ? "1 (Radau IIA)" : "0 (RK4)", cap * hmax);
+        return CORE_ERROR;
+    }
+    return CORE_OK;
+}
+
+CoreStatus core_do_step(Core *c, double t, double h) {
+    int implicit = c->s.p[MODEL_P_SOLVER_METHOD] >= 0.5;
+    GeneratedFn fn = implicit ? (GeneratedFn)tp_radau : (GeneratedFn)tp_rk4;
+    long n_sub;
+    double dt;
+    if (core_check_step(c, t, h, "doStep") != CORE_OK) return CORE_ERROR;
+    n_sub = (long)ceil(h / c->s.p[MODEL_P_SOLVER_H] - 1e-9); /* <= the cap (core_check_step) */
     if (n_sub < 1) n_sub = 1;
-    if (n_sub > 100000000L) {
-        core_log(c, CORE_ERROR, "logStatusError", "doStep: step %g needs too many internal steps of %g", h, hmax);
-        return CORE_ERROR;
-    }
     dt = h / (double)n_sub;
     for (long i = 0; i < n_sub; i++) {
-        GeneratedFn fn = implicit ? (GeneratedFn)tp_radau : (GeneratedFn)tp_rk4;
         if (call_fn(c, fn, "integration step", c->s.x, c->s.u, c->s.p, &dt, c->scratch, NULL) != CORE_OK)
             return CORE_ERROR;
         if (!core_finite(c->scratch, MODEL_NX)) {

@@ -57,6 +57,18 @@ typedef struct {
     double p[MODEL_NP];
 } CoreState;
 
+/* Work bound of one doStep: at most this many internal steps of at most
+ * solver.h each, by integration method (solver.method). A longer
+ * communication step (h > cap * solver.h) is refused with a message before any
+ * work, so one call takes at most ~1e6 RK4 or ~1e4 Radau IIA steps (a few
+ * seconds for the 2x7 models). */
+#define CORE_MAX_STEPS_EXPLICIT 1000000.0
+#define CORE_MAX_STEPS_IMPLICIT 10000.0
+
+/* An FMU state handed out to the importer: tracked per instance, so the ones
+ * still held at FreeInstance are freed with it. */
+typedef struct CoreStateNode CoreStateNode;
+
 typedef void (*CoreLogger)(void *env, int status, const char *category, const char *message);
 
 typedef struct {
@@ -78,7 +90,15 @@ typedef struct {
     void *logger_env;
     int logging_on;
     char name[128];
+    /* FMU states allocated for this instance (freed at FreeInstance). */
+    CoreStateNode *states;
 } Core;
+
+struct CoreStateNode {
+    CoreState s; /* first member: the FMU state pointer is a CoreState pointer */
+    Core *owner;
+    CoreStateNode *prev, *next;
+};
 
 extern const VarInfo MODEL_VARS[MODEL_NVARS];
 extern const char *const MODEL_VAR_NAMES[MODEL_NVARS];
@@ -96,6 +116,8 @@ CoreStatus core_check_vrs(Core *c, const unsigned int *vr, size_t nvr, const voi
 CoreStatus core_set_real(Core *c, unsigned int vr, double value);
 CoreStatus core_get_real(Core *c, unsigned int vr, double *value);
 CoreStatus core_initialize(Core *c);
+/* Arguments and work bound of a doStep; CORE_OK when core_do_step may integrate. */
+CoreStatus core_check_step(Core *c, double t, double h, const char *function);
 CoreStatus core_do_step(Core *c, double t, double h);
 CoreStatus core_derivatives(Core *c);
 CoreStatus core_outputs(Core *c);
@@ -105,5 +127,15 @@ CoreStatus core_directional_derivative(Core *c, const unsigned int *unknowns, si
                                        const double *seed, double *sensitivity);
 void core_invalidate(Core *c);
 int core_finite(const double *v, size_t n);
+/* NULL if s is a complete, consistent state of this model (magic, size, one
+ * known phase, finite time, finite states and inputs, parameters within their
+ * declared min/max), else what is wrong with it. */
+const char *core_state_problem(const CoreState *s);
+CoreState *core_state_new(Core *c);
+/* Whether s was allocated for c and not freed yet (found by address, never dereferenced otherwise). */
+int core_state_owned(const Core *c, const void *s);
+/* Frees s and returns 1 if core_state_owned(c, s), else returns 0. */
+int core_state_free(Core *c, void *s);
+void core_free_states(Core *c);
 
 #endif

@@ -125,6 +125,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c) {
     Instance2 *inst = (Instance2 *)c;
     if (!inst || inst->core.s.magic != STATE_MAGIC) return;
+    core_free_states(&inst->core); /* the states the importer did not free */
     inst->core.s.magic = 0;
     free(inst);
 }
@@ -175,9 +176,14 @@ fmi2Status fmi2Reset(fmi2Component c) {
     return fmi2OK;
 }
 
+/* The FMI 2.0 state tables: no fmi2Get* in the instantiated state; no
+ * fmi2SetInteger/Boolean/String in continuous-time mode. */
+#define GET_ALLOWED (PHASE_INITIALIZATION | RUNNING | PHASE_TERMINATED | PHASE_STEP_FAILED | PHASE_ERROR)
+#define SET_ALLOWED (BEFORE_INIT_END | RUNNING)
+#define SET_DISCRETE_ALLOWED (BEFORE_INIT_END | PHASE_EVENT | PHASE_STEP)
+
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    Instance2 *inst = enter(c, BEFORE_INIT_END | RUNNING | PHASE_TERMINATED | PHASE_STEP_FAILED | PHASE_ERROR,
-                            "fmi2GetReal");
+    Instance2 *inst = enter(c, GET_ALLOWED, "fmi2GetReal");
     CoreStatus s;
     if (!inst) return fmi2Error;
     s = core_check_vrs(&inst->core, vr, nvr, value, "fmi2GetReal");
@@ -190,7 +196,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    Instance2 *inst = enter(c, BEFORE_INIT_END | RUNNING, "fmi2SetReal");
+    Instance2 *inst = enter(c, SET_ALLOWED, "fmi2SetReal");
     CoreStatus s;
     if (!inst) return fmi2Error;
     s = core_check_vrs(&inst->core, vr, nvr, value, "fmi2SetReal");
@@ -223,9 +229,6 @@ static fmi2Status no_variables(fmi2Component c, const fmi2ValueReference vr[], s
     return fmi2Error;
 }
 
-#define GET_ALLOWED (BEFORE_INIT_END | RUNNING | PHASE_TERMINATED | PHASE_STEP_FAILED | PHASE_ERROR)
-#define SET_ALLOWED (BEFORE_INIT_END | RUNNING)
-
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
     return no_variables(c, vr, nvr, value, "fmi2GetInteger", GET_ALLOWED);
 }
@@ -236,42 +239,71 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return no_variables(c, vr, nvr, value, "fmi2GetString", GET_ALLOWED);
 }
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    return no_variables(c, vr, nvr, value, "fmi2SetInteger", SET_ALLOWED);
+    return no_variables(c, vr, nvr, value, "fmi2SetInteger", SET_DISCRETE_ALLOWED);
 }
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    return no_variables(c, vr, nvr, value, "fmi2SetBoolean", SET_ALLOWED);
+    return no_variables(c, vr, nvr, value, "fmi2SetBoolean", SET_DISCRETE_ALLOWED);
 }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    return no_variables(c, vr, nvr, value, "fmi2SetString", SET_ALLOWED);
+    return no_variables(c, vr, nvr, value, "fmi2SetString", SET_DISCRETE_ALLOWED);
 }
 
 /* ---- FMU state ---------------------------------------------------------- */
 
+/* FMI 2.0 allows the state functions in every state of an instance, the error
+ * state included (restoring a saved state is the way to go on). A state is
+ * checked in full (core_state_problem) wherever it comes in, and must have a
+ * phase that exists for the instance's interface type. */
+static int state_fits(const Instance2 *inst, const CoreState *s) {
+    if (inst->type == fmi2ModelExchange) return !(s->phase & (PHASE_STEP | PHASE_STEP_FAILED));
+    return !(s->phase & (PHASE_EVENT | PHASE_CONTINUOUS));
+}
+
+/* Logs and returns 0 unless FMUstate is a complete state of this FMU. */
+static int check_state(Instance2 *inst, const void *FMUstate, const char *function) {
+    const char *problem = core_state_problem((const CoreState *)FMUstate);
+    if (problem) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError", "%s: not a state of this FMU: %s", function, problem);
+        return 0;
+    }
+    return 1;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    Instance2 *inst = enter(c, ALL_PHASES & ~PHASE_ERROR, "fmi2GetFMUstate");
+    Instance2 *inst = enter(c, ALL_PHASES, "fmi2GetFMUstate");
     CoreState *copy;
     if (!inst) return fmi2Error;
     if (!FMUstate) {
         core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2GetFMUstate: null pointer");
         return fmi2Error;
     }
-    copy = (CoreState *)(*FMUstate ? *FMUstate : malloc(sizeof(CoreState)));
-    if (!copy) return fmi2Fatal;
+    if (*FMUstate && !core_state_owned(&inst->core, *FMUstate)) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError",
+                 "fmi2GetFMUstate: *FMUstate is neither NULL nor a state of this instance");
+        return fmi2Error;
+    }
+    copy = *FMUstate ? (CoreState *)*FMUstate : core_state_new(&inst->core);
+    if (!copy) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2GetFMUstate: out of memory");
+        return fmi2Error;
+    }
     *copy = inst->core.s;
     *FMUstate = copy;
     return fmi2OK;
 }
 
-static int valid_state(const CoreState *s) { return s && s->magic == STATE_MAGIC && s->size == sizeof(CoreState); }
-
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    Instance2 *inst = enter(c, ALL_PHASES & ~PHASE_ERROR, "fmi2SetFMUstate");
+    Instance2 *inst = enter(c, ALL_PHASES, "fmi2SetFMUstate");
+    const CoreState *s = (const CoreState *)FMUstate;
     if (!inst) return fmi2Error;
-    if (!valid_state((const CoreState *)FMUstate)) {
-        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2SetFMUstate: not a state of this FMU");
+    if (!check_state(inst, s, "fmi2SetFMUstate")) return fmi2Error;
+    if (!state_fits(inst, s)) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError",
+                 "fmi2SetFMUstate: the state (phase %d) belongs to an instance of the other interface type "
+                 "(Co-Simulation / Model Exchange)", s->phase);
         return fmi2Error;
     }
-    inst->core.s = *(const CoreState *)FMUstate;
+    inst->core.s = *s;
     core_invalidate(&inst->core);
     return fmi2OK;
 }
@@ -279,8 +311,11 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     Instance2 *inst = enter(c, ALL_PHASES, "fmi2FreeFMUstate");
     if (!inst) return fmi2Error;
-    if (!FMUstate) return fmi2OK;
-    free(*FMUstate);
+    if (!FMUstate || !*FMUstate) return fmi2OK;
+    if (!core_state_free(&inst->core, *FMUstate)) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2FreeFMUstate: not a state of this instance");
+        return fmi2Error;
+    }
     *FMUstate = NULL;
     return fmi2OK;
 }
@@ -288,10 +323,11 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     Instance2 *inst = enter(c, ALL_PHASES, "fmi2SerializedFMUstateSize");
     if (!inst) return fmi2Error;
-    if (!size || !valid_state((const CoreState *)FMUstate)) {
-        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2SerializedFMUstateSize: invalid arguments");
+    if (!size) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2SerializedFMUstateSize: null pointer");
         return fmi2Error;
     }
+    if (!check_state(inst, FMUstate, "fmi2SerializedFMUstateSize")) return fmi2Error;
     *size = sizeof(CoreState);
     return fmi2OK;
 }
@@ -299,10 +335,12 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
     Instance2 *inst = enter(c, ALL_PHASES, "fmi2SerializeFMUstate");
     if (!inst) return fmi2Error;
-    if (!serializedState || size < sizeof(CoreState) || !valid_state((const CoreState *)FMUstate)) {
-        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2SerializeFMUstate: invalid arguments");
+    if (!serializedState || size < sizeof(CoreState)) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError",
+                 "fmi2SerializeFMUstate: expected a buffer of %zu bytes, got %zu", sizeof(CoreState), size);
         return fmi2Error;
     }
+    if (!check_state(inst, FMUstate, "fmi2SerializeFMUstate")) return fmi2Error;
     memcpy(serializedState, FMUstate, sizeof(CoreState));
     return fmi2OK;
 }
@@ -310,28 +348,35 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance2 *inst = enter(c, ALL_PHASES, "fmi2DeSerializeFMUstate");
-    CoreState tmp;
+    CoreState tmp, *target;
     if (!inst) return fmi2Error;
     if (!serializedState || !FMUstate || size != sizeof(CoreState)) {
         core_log(&inst->core, CORE_ERROR, "logStatusError",
-                 "fmi2DeSerializeFMUstate: expected %zu bytes, got %zu", sizeof(CoreState), size);
+                 "fmi2DeSerializeFMUstate: expected %zu bytes and a state pointer, got %zu", sizeof(CoreState), size);
         return fmi2Error;
     }
     memcpy(&tmp, serializedState, sizeof tmp);
-    if (!valid_state(&tmp) || !core_finite(tmp.x, MODEL_NX)) {
-        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2DeSerializeFMUstate: not a state of this FMU");
+    if (!check_state(inst, &tmp, "fmi2DeSerializeFMUstate")) return fmi2Error;
+    if (*FMUstate && !core_state_owned(&inst->core, *FMUstate)) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError",
+                 "fmi2DeSerializeFMUstate: *FMUstate is neither NULL nor a state of this instance");
         return fmi2Error;
     }
-    if (!*FMUstate) *FMUstate = malloc(sizeof(CoreState));
-    if (!*FMUstate) return fmi2Fatal;
-    memcpy(*FMUstate, &tmp, sizeof tmp);
+    target = *FMUstate ? (CoreState *)*FMUstate : core_state_new(&inst->core);
+    if (!target) {
+        core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2DeSerializeFMUstate: out of memory");
+        return fmi2Error;
+    }
+    *target = tmp;
+    *FMUstate = target;
     return fmi2OK;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    Instance2 *inst = enter(c, PHASE_INITIALIZATION | RUNNING | PHASE_TERMINATED, "fmi2GetDirectionalDerivative");
+    Instance2 *inst = enter(c, PHASE_INITIALIZATION | RUNNING | PHASE_STEP_FAILED | PHASE_TERMINATED | PHASE_ERROR,
+                            "fmi2GetDirectionalDerivative");
     if (!inst) return fmi2Error;
     return to_fmi2(core_directional_derivative(&inst->core, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown,
                                                dvUnknown));
@@ -374,12 +419,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     CoreStatus s;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!inst) return fmi2Error;
+    /* A refused step (bad arguments, too much work) changes nothing. */
+    s = core_check_step(&inst->core, currentCommunicationPoint, communicationStepSize, "fmi2DoStep");
+    if (s != CORE_OK) return to_fmi2(s);
     s = core_do_step(&inst->core, currentCommunicationPoint, communicationStepSize);
-    if (s >= CORE_ERROR && isfinite(communicationStepSize) && communicationStepSize > 0.0 &&
-        fabs(currentCommunicationPoint - inst->core.s.time) <= 1e-9 * (1.0 + fabs(currentCommunicationPoint)) + 1e-12) {
-        /* The integration itself failed: the instance cannot go on. */
-        inst->core.s.phase = PHASE_STEP_FAILED;
-    }
+    if (s >= CORE_ERROR) inst->core.s.phase = PHASE_STEP_FAILED; /* the integration itself failed */
     return to_fmi2(s);
 }
 
@@ -505,8 +549,8 @@ fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
-    Instance2 *inst = enter_me(c, PHASE_INITIALIZATION | PHASE_EVENT | PHASE_CONTINUOUS | PHASE_TERMINATED |
-                                      PHASE_ERROR, "fmi2GetDerivatives");
+    Instance2 *inst = enter_me(c, PHASE_EVENT | PHASE_CONTINUOUS | PHASE_TERMINATED | PHASE_ERROR,
+                               "fmi2GetDerivatives");
     if (!inst) return fmi2Error;
     if (!derivatives || nx != MODEL_NX) {
         core_log(&inst->core, CORE_ERROR, "logStatusError", "fmi2GetDerivatives: expected %d values and a buffer",
@@ -545,7 +589,8 @@ fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    Instance2 *inst = enter_me(c, ALL_PHASES, "fmi2GetNominalsOfContinuousStates");
+    Instance2 *inst = enter_me(c, PHASE_INSTANTIATED | PHASE_EVENT | PHASE_CONTINUOUS | PHASE_TERMINATED | PHASE_ERROR,
+                               "fmi2GetNominalsOfContinuousStates");
     if (!inst) return fmi2Error;
     if (!x_nominal || nx != MODEL_NX) {
         core_log(&inst->core, CORE_ERROR, "logStatusError",

@@ -204,6 +204,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
 void fmi3FreeInstance(fmi3Instance instance) {
     Instance3 *inst = valid_instance(instance);
     if (!inst) return;
+    core_free_states(&inst->core); /* the states the importer did not free */
     inst->core.s.magic = 0;
     free(inst);
 }
@@ -493,15 +494,11 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
 
 /* ---- FMU state ------------------------------------------------------------ */
 
-static int is_single_phase(int phase) {
-    return phase > 0 && phase <= PHASE_STEP_FAILED && (phase & (phase - 1)) == 0;
-}
-
-/* A state of this FMU (magic, size, finite numbers, one known phase). */
-static int valid_state(const CoreState *s) {
-    return s && s->magic == STATE_MAGIC && s->size == sizeof(CoreState) && is_single_phase(s->phase) &&
-           isfinite(s->time) && core_finite(s->x, MODEL_NX) && core_finite(s->u, MODEL_NU) &&
-           core_finite(s->p, MODEL_NP);
+/* Logs and returns 0 unless s is a complete state of this FMU (core_state_problem). */
+static int check_state(Instance3 *inst, const CoreState *s, const char *function) {
+    const char *problem = core_state_problem(s);
+    if (problem) core_log(&inst->core, CORE_ERROR, "logStatusError", "%s: not a state of this FMU: %s", function, problem);
+    return problem == NULL;
 }
 
 /* Whether a state's phase exists for this instance's interface type. */
@@ -512,13 +509,13 @@ static int state_fits(const Instance3 *inst, const CoreState *s) {
 }
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    Instance3 *inst = enter(instance, ALL_PHASES & ~PHASE_ERROR, "fmi3GetFMUState");
+    Instance3 *inst = enter(instance, ALL_PHASES, "fmi3GetFMUState"); /* in every state, FMI 3.0 */
     CoreState *copy;
     if (!inst) return fmi3Error;
     if (!FMUState) return error(inst, "fmi3GetFMUState: null pointer");
-    if (*FMUState && !valid_state((const CoreState *)*FMUState))
-        return error(inst, "fmi3GetFMUState: *FMUState is neither NULL nor a state of this FMU");
-    copy = (CoreState *)(*FMUState ? *FMUState : malloc(sizeof(CoreState)));
+    if (*FMUState && !core_state_owned(&inst->core, *FMUState))
+        return error(inst, "fmi3GetFMUState: *FMUState is neither NULL nor a state of this instance");
+    copy = *FMUState ? (CoreState *)*FMUState : core_state_new(&inst->core);
     if (!copy) return error(inst, "fmi3GetFMUState: out of memory");
     *copy = inst->core.s;
     *FMUState = copy;
@@ -530,7 +527,7 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
     Instance3 *inst = enter(instance, ALL_PHASES, "fmi3SetFMUState");
     const CoreState *s = (const CoreState *)FMUState;
     if (!inst) return fmi3Error;
-    if (!valid_state(s)) return error(inst, "fmi3SetFMUState: not a state of this FMU");
+    if (!check_state(inst, s, "fmi3SetFMUState")) return fmi3Error;
     if (!state_fits(inst, s))
         return error(inst, "fmi3SetFMUState: the state (phase %d) belongs to an instance of another interface type",
                      s->phase);
@@ -541,14 +538,9 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     Instance3 *inst = enter(instance, ALL_PHASES, "fmi3FreeFMUState");
-    CoreState *s;
     if (!inst) return fmi3Error;
     if (!FMUState || !*FMUState) return fmi3OK;
-    s = (CoreState *)*FMUState;
-    if (s->magic != STATE_MAGIC || s->size != sizeof(CoreState))
-        return error(inst, "fmi3FreeFMUState: not a state of this FMU");
-    s->magic = 0;
-    free(s);
+    if (!core_state_free(&inst->core, *FMUState)) return error(inst, "fmi3FreeFMUState: not a state of this instance");
     *FMUState = NULL;
     return fmi3OK;
 }
@@ -556,8 +548,8 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
     Instance3 *inst = enter(instance, ALL_PHASES, "fmi3SerializedFMUStateSize");
     if (!inst) return fmi3Error;
-    if (!size || !valid_state((const CoreState *)FMUState))
-        return error(inst, "fmi3SerializedFMUStateSize: expected a state of this FMU and a size pointer");
+    if (!size) return error(inst, "fmi3SerializedFMUStateSize: null size pointer");
+    if (!check_state(inst, (const CoreState *)FMUState, "fmi3SerializedFMUStateSize")) return fmi3Error;
     *size = sizeof(CoreState);
     return fmi3OK;
 }
@@ -566,9 +558,9 @@ fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, f
                                  size_t size) {
     Instance3 *inst = enter(instance, ALL_PHASES, "fmi3SerializeFMUState");
     if (!inst) return fmi3Error;
-    if (!serializedState || size < sizeof(CoreState) || !valid_state((const CoreState *)FMUState))
-        return error(inst, "fmi3SerializeFMUState: expected a state of this FMU and a buffer of %zu bytes, got %zu",
-                     sizeof(CoreState), size);
+    if (!serializedState || size < sizeof(CoreState))
+        return error(inst, "fmi3SerializeFMUState: expected a buffer of %zu bytes, got %zu", sizeof(CoreState), size);
+    if (!check_state(inst, (const CoreState *)FMUState, "fmi3SerializeFMUState")) return fmi3Error;
     memcpy(serializedState, FMUState, sizeof(CoreState));
     return fmi3OK;
 }
@@ -576,18 +568,19 @@ fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, f
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState) {
     Instance3 *inst = enter(instance, ALL_PHASES, "fmi3DeserializeFMUState");
-    CoreState tmp;
+    CoreState tmp, *target;
     if (!inst) return fmi3Error;
     if (!serializedState || !FMUState || size != sizeof(CoreState))
         return error(inst, "fmi3DeserializeFMUState: expected %zu bytes and a state pointer, got %zu",
                      sizeof(CoreState), size);
     memcpy(&tmp, serializedState, sizeof tmp);
-    if (!valid_state(&tmp)) return error(inst, "fmi3DeserializeFMUState: not a state of this FMU");
-    if (*FMUState && !valid_state((const CoreState *)*FMUState))
-        return error(inst, "fmi3DeserializeFMUState: *FMUState is neither NULL nor a state of this FMU");
-    if (!*FMUState) *FMUState = malloc(sizeof(CoreState));
-    if (!*FMUState) return error(inst, "fmi3DeserializeFMUState: out of memory");
-    memcpy(*FMUState, &tmp, sizeof tmp);
+    if (!check_state(inst, &tmp, "fmi3DeserializeFMUState")) return fmi3Error;
+    if (*FMUState && !core_state_owned(&inst->core, *FMUState))
+        return error(inst, "fmi3DeserializeFMUState: *FMUState is neither NULL nor a state of this instance");
+    target = *FMUState ? (CoreState *)*FMUState : core_state_new(&inst->core);
+    if (!target) return error(inst, "fmi3DeserializeFMUState: out of memory");
+    *target = tmp;
+    *FMUState = target;
     return fmi3OK;
 }
 
@@ -745,7 +738,7 @@ fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuous
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nContinuousStates) {
-    Instance3 *inst = enter_me(instance, ALL_PHASES, "fmi3GetNominalsOfContinuousStates");
+    Instance3 *inst = enter_me(instance, ME_EVAL_ALLOWED, "fmi3GetNominalsOfContinuousStates");
     if (!inst) return fmi3Error;
     if (!nominals || nContinuousStates != MODEL_NX)
         return error(inst, "fmi3GetNominalsOfContinuousStates: expected %d values and a buffer, got %zu", MODEL_NX,
@@ -803,12 +796,12 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;
     *lastSuccessfulTime = inst->core.s.time;
+    /* A refused step (bad arguments, too much work) changes nothing. */
+    s = core_check_step(&inst->core, currentCommunicationPoint, communicationStepSize, "fmi3DoStep");
+    if (s != CORE_OK) return to_fmi3(s);
     s = core_do_step(&inst->core, currentCommunicationPoint, communicationStepSize);
-    if (s >= CORE_ERROR && isfinite(communicationStepSize) && communicationStepSize > 0.0 &&
-        fabs(currentCommunicationPoint - inst->core.s.time) <= 1e-9 * (1.0 + fabs(currentCommunicationPoint)) + 1e-12) {
-        /* The integration itself failed: the instance cannot go on (fmi3SetFMUState can restore a saved state). */
-        inst->core.s.phase = PHASE_STEP_FAILED;
-    }
+    /* The integration itself failed: the instance cannot go on (fmi3SetFMUState can restore a saved state). */
+    if (s >= CORE_ERROR) inst->core.s.phase = PHASE_STEP_FAILED;
     *lastSuccessfulTime = inst->core.s.time;
     return to_fmi3(s);
 }
