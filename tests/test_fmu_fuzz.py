@@ -79,3 +79,22 @@ def test_the_fuzzer_reports_a_sanitizer_finding_with_a_minimal_reproducer(plant_
     reproducer = out[out.index("minimal reproducer"):]
     calls = [line for line in reproducer[:reproducer.index("  -> ")].splitlines() if line.startswith("> ")]
     assert 1 <= len(calls) <= 6 and calls[-1].startswith("> do_step"), reproducer[:3000]
+
+
+@pytest.mark.slow
+def test_fmi_test_cases_pass_on_sanitizer_builds(sanitizer_work):
+    """The FMI 2 and FMI 3 test files (and the hardening tests) with every plant FMU built with
+    ASan + UBSan (float-cast-overflow included): an error report ends the pytest process non-zero."""
+    import subprocess
+
+    from sanitize import FMI_TEST_FILES, sanitized_pytest_env
+
+    root = Path(__file__).resolve().parents[1]
+    env = sanitized_pytest_env(sanitizer_work, sanitizer_work / "cache")
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "sanitized_build", "-p", "no:cacheprovider",
+                           # fmpy's cmake rebuilds from sources use their own flags: nothing to sanitize there
+                           "-k", "not rebuild", *FMI_TEST_FILES],
+                          cwd=root, env=env, capture_output=True, text=True, timeout=1500)
+    tail = (proc.stdout + proc.stderr)[-6000:]
+    assert proc.returncode == 0, tail
+    assert " passed" in proc.stdout and " failed" not in proc.stdout, tail

@@ -101,6 +101,29 @@ def run_fuzzer(exe: Path, seed: int, sequences: int, *, timeout_per_sequence: in
     return proc.returncode, out, summary
 
 
+# The Python test files whose FMI calls run on sanitizer builds of the FMU (tests/test_fmu_fuzz.py).
+FMI_TEST_FILES = ("tests/test_fmu_plant.py", "tests/test_fmi3.py", "tests/test_fmu_hardening.py")
+
+
+def sanitized_pytest_env(work: Path, cache: Path) -> dict[str, str]:
+    """Environment for a pytest process whose FMUs are sanitizer builds (``-p sanitized_build``).
+
+    libasan is preloaded (the Python interpreter is not instrumented), after a shim that drops
+    RTLD_DEEPBIND from CasADi's plugin dlopen calls (the sanitizer runtime refuses that flag).
+    Leak detection is off: the interpreter itself does not free everything at exit; the fuzzer
+    checks the FMU for leaks.
+    """
+    shim = work / "nodeepbind.so"
+    _run([compiler(), "-shared", "-fPIC", "-O1", str(HERE / "nodeepbind.c"), "-o", str(shim), "-ldl"])
+    libasan = subprocess.run([compiler(), "-print-file-name=libasan.so"], capture_output=True, text=True,
+                             check=True).stdout.strip()
+    root = HERE.parents[1]
+    return {**os.environ, "LD_PRELOAD": f"{shim} {libasan}", "TENTACLE_COSIM_CACHE": str(cache),
+            "ASAN_OPTIONS": "detect_leaks=0:alloc_dealloc_mismatch=0:verify_asan_link_order=0",
+            "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1",
+            "PYTHONPATH": os.pathsep.join([str(root), str(HERE), os.environ.get("PYTHONPATH", "")])}
+
+
 def gcov_line_coverage(work: Path, fmi: str) -> dict[str, str]:
     """``gcov`` line coverage of core.c and the wrapper after a run of a ``COVERAGE_FLAGS`` build."""
     result = {}
