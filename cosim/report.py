@@ -1,0 +1,698 @@
+"""The stability report's rendering: its figures (matplotlib, PNG) and ``report.html``.
+
+:mod:`cosim.analyze` computes (the :class:`cosim.analyze.Analysis`) and writes
+``stability.json``; this module only draws and formats what it computed, so the
+look of the report changes here without touching the analysis.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from typing import Any
+
+import numpy as np
+
+from cosim.analyze import CASE_LABELS, LEVEL_LABELS, Analysis, _case_json
+
+__all__ = ["render_figures", "render_html"]
+
+
+# ---------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------
+_LEVEL_STYLE = {"k_conv": ("tab:blue", "o"), "v1": ("tab:green", "s"), "v2": ("tab:red", "^"),
+                "least_k": ("tab:purple", "D")}
+_CASE_STYLE = {"conventional": "-", "dsmc_lower": "--", "dsmc_upper": ":"}
+
+
+def _pyplot() -> Any:
+    """matplotlib.pyplot with the Agg backend (imported on first use: the CLI starts faster)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig: Any) -> bytes:
+    plt = _pyplot()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=96, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _fig_condition20(a: Analysis) -> bytes:
+    plt = _pyplot()
+    ga = a.gains_analysis
+    n_arms, n_seg = a.gains.n_arms, a.gains.n_segments
+    fig, axes = plt.subplots(1, n_arms, figsize=(4.6 * n_arms, 3.4), squeeze=False)
+    width = 0.26
+    for j, ax in enumerate(axes[0]):
+        x = np.arange(1, n_seg + 1)
+        for off, lvl in zip((-width, 0.0, width), ("k_conv", "v1", "v2"), strict=True):
+            vals = ga.margin_20(lvl)[j]
+            color = _LEVEL_STYLE[lvl][0]
+            bars = ax.bar(x + off, vals, width, color=color, label=f"K = {lvl}")
+            for b, v in zip(bars, vals, strict=True):
+                if v <= 0:
+                    b.set_edgecolor("black")
+                    b.set_hatch("//")
+        ax.axhline(0, color="black", lw=0.8)
+        margins = ", ".join(f"{lvl} {ga.arms[j].condition_20[lvl].margin:.3g}" for lvl in ("k_conv", "v1", "v2"))
+        ax.set_title(f"arm {j + 1}: min eigenvalue {margins}", fontsize=8)
+        ax.set_xlabel("element i")
+        ax.set_ylabel(r"$k_i - m_i\sigma_i + c_i$ [N m s/rad]")
+        ax.set_xticks(x)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("Condition (20): eigenvalues of K - M sigma + C (hatched: <= 0, fails)", fontsize=10)
+    return _png(fig)
+
+
+def _fig_condition23(a: Analysis) -> bytes:
+    plt = _pyplot()
+    ga = a.gains_analysis
+    n_arms, n_seg = a.gains.n_arms, a.gains.n_segments
+    fig, axes = plt.subplots(1, n_arms, figsize=(4.6 * n_arms, 3.4), squeeze=False)
+    for j, ax in enumerate(axes[0]):
+        x = np.arange(1, n_seg + 1)
+        for lvl in ("k_conv", "v1", "v2"):
+            color, marker = _LEVEL_STYLE[lvl]
+            ax.plot(x, ga.margin_23(lvl)[j], marker=marker, color=color, lw=1, label=f"k = {lvl}")
+        ax.axhline(0, color="black", lw=0.8)
+        ax.set_yscale("symlog", linthresh=1e-2)
+        ax.set_xlabel("element i")
+        ax.set_ylabel("margin of (23)")
+        ax.set_xticks(x)
+        ax.set_title(f"arm {j + 1}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(r"Condition (23): $(c+k)^2 - 4m(\sigma(-m\sigma+c+k)+h)$ (>= 0 holds; counted at v2)", fontsize=10)
+    return _png(fig)
+
+
+def _fig_poles(a: Analysis) -> bytes:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    for lvl in ("k_conv", "v1", "v2", "least_k"):
+        color, marker = _LEVEL_STYLE[lvl]
+        poles = np.concatenate([el.levels[lvl].poles for arm in a.gains_analysis.arms for el in arm.elements])
+        ax.scatter(poles.real, poles.imag, color=color, marker=marker, s=28, alpha=0.7,
+                   label=f"k = {LEVEL_LABELS[lvl]}", zorder=3)
+    ax.axvline(0, color="black", lw=0.8)
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlabel("Re [1/s] (symlog)")
+    ax.set_ylabel("Im [1/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title("Switching-line dynamics (A2.2): poles of every element (control.damp)", fontsize=10)
+    return _png(fig)
+
+
+def _unique_elements(a: Analysis) -> list[tuple[tuple[float, ...], list[tuple[int, int]]]]:
+    groups: dict[tuple[float, ...], list[tuple[int, int]]] = {}
+    g = a.gains
+    for j in range(g.n_arms):
+        for i in range(g.n_segments):
+            key = tuple(round(float(v), 12) for v in (g.m[j, i], g.c[j, i], g.sigma[j, i], a.h[j, i], g.k_conv[j, i],
+                                                          g.v1[j, i], g.v2[j, i]))
+            groups.setdefault(key, []).append((j + 1, i + 1))
+    return list(groups.items())
+
+
+def _which(members: list[tuple[int, int]], total: int) -> str:
+    if len(members) == total:
+        return "all elements"
+    text = ", ".join(f"{i}^{j}" for j, i in members[:6])
+    return f"elements {text}{' ...' if len(members) > 6 else ''}"
+
+
+def _fig_root_locus(a: Analysis) -> bytes:
+    plt = _pyplot()
+    from controllers.stability import root_locus
+
+    groups = _unique_elements(a)[:4]
+    total = a.gains.n_arms * a.gains.n_segments
+    fig, axes = plt.subplots(len(groups), 2, figsize=(11, 3.8 * len(groups)), squeeze=False, layout="constrained")
+    for row, (_key, members) in enumerate(groups):
+        j, i = members[0]
+        el = a.gains_analysis.arms[j - 1].elements[i - 1]
+        levels = el.levels
+        k_max = 1.5 * max(lv.k for lv in levels.values())
+        ks = np.unique(np.concatenate([np.linspace(0, k_max, 500), np.geomspace(1e-4, k_max, 500),
+                                       [lv.k for lv in levels.values()]]))
+        rl = root_locus(el.m, el.c, el.sigma, el.h, ks)
+        double = -(el.c + el.least_k) / (2 * el.m)
+        for ax, zoom in zip(axes[row], (False, True), strict=True):
+            for b in range(rl.loci.shape[1]):
+                ax.plot(rl.loci[:, b].real, rl.loci[:, b].imag, color="0.35", lw=1)
+            ol = np.roots(np.asarray(rl.open_loop.den[0][0], dtype=float))
+            ax.plot(ol.real, ol.imag, "kx", ms=8, label="open-loop poles (k = 0)")
+            ax.plot([-el.sigma], [0], "ko", mfc="none", ms=8, label=r"zero $-\sigma$")
+            for name, lv in levels.items():
+                color, marker = _LEVEL_STYLE[name]
+                ax.plot(lv.poles.real, lv.poles.imag, marker, color=color, ms=7, ls="none",
+                        label=f"{LEVEL_LABELS[name]} = {lv.k:.4g}")
+            ax.axvline(0, color="black", lw=0.8)
+            ax.grid(alpha=0.3)
+            ax.set_xlabel("Re [1/s]")
+            ax.set_ylabel("Im [1/s]")
+            if zoom:
+                span = max(6 * el.sigma, 1.6 * abs(double), 2 * abs(el.p_scenario))
+                ax.set_xlim(-span, 0.15 * span)
+                ax.set_title(f"zoom: break-in at least k, double root {double:.4g} 1/s", fontsize=9)
+            else:
+                ax.set_title(f"root locus over k, {_which(members, total)} (m={el.m:g}, c={el.c:g}, "
+                             f"sigma={el.sigma:g}, h={el.h:.4g})", fontsize=9)
+        axes[row][0].legend(fontsize=7, loc="best")
+    fig.suptitle("Root locus of A2.2 over k: 1 + k (s + sigma) / (m s^2 + c s + c sigma - m sigma^2 + h) = 0",
+                 fontsize=10)
+    return _png(fig)
+
+
+def _fig_phase(a: Analysis) -> bytes:
+    plt = _pyplot()
+    import control as ct
+
+    from controllers.stability import error_dynamics, fuzzy_error_dynamics
+
+    metrics = a.scenario.data["metrics"]
+    j, i = min(int(metrics["arm"]), a.gains.n_arms), min(int(metrics["element"]), a.gains.n_segments)
+    g, r = a.gains, (j - 1, i - 1)
+    el = a.gains_analysis.arms[j - 1].elements[i - 1]
+    e_span, de_span = 1.0 / float(g.G_e[r]), 1.0 / float(g.G_de[r])
+    systems = [
+        (error_dynamics(el.m, el.c, float(g.k_conv[r]), el.sigma, el.h, name="conventional"),
+         f"conventional, k = k_conv = {float(g.k_conv[r]):g} (A2.2, linear)"),
+        (error_dynamics(el.m, el.c, float(g.v2[r]), el.sigma, el.h, name="dsmc_v2"),
+         f"DSMC on the new line, k = v2 = {float(g.v2[r]):g} (A2.2, linear)"),
+        (fuzzy_error_dynamics(el.m, el.c, el.sigma, el.h, G_e=float(g.G_e[r]), G_de=float(g.G_de[r]),
+                              G_c=float(g.G_c[r]), v1=float(g.v1[r]), v2=float(g.v2[r]), p=float(g.p[r]),
+                              name="fuzzy_dsmc"),
+         "fuzzy DSMC: Table 1 torque + Table 2 gain (nonlinear)"),
+    ]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    xs = np.linspace(-e_span, e_span, 3)
+    p_line = float(g.p[r])
+    for ax, (system, title) in zip(axes, systems, strict=True):
+        linear = isinstance(system, ct.StateSpace)
+        ct.phase_plane_plot(system, [-e_span, e_span, -de_span, de_span], ax=ax,
+                            plot_streamplot={"color": "tab:blue"}, plot_equilpoints=linear,
+                            plot_separatrices=False, title=title, suppress_warnings=True)
+        for n, x0 in enumerate(([0.8 * e_span, 0.0], [-0.8 * e_span, 0.9 * de_span])):
+            resp = ct.input_output_response(system, np.linspace(0.0, 8.0 / max(el.sigma, p_line), 801), 0.0, x0,
+                                            solve_ivp_method="LSODA")
+            ax.plot(resp.states[0], resp.states[1], color="tab:orange", lw=2.2, zorder=4,
+                    label="trajectories (LSODA)" if n == 0 else None)
+            ax.plot([x0[0]], [x0[1]], "o", color="tab:orange", ms=6, zorder=5)
+        ax.plot(xs, -el.sigma * xs, "k--", lw=1.4, label=rf"$s=\dot e+\sigma e=0$ ($\sigma$={el.sigma:g})")
+        ax.plot(xs, -p_line * xs, color="red", ls=":", lw=2.0, label=rf"$s^*=\dot e+p e=0$ (p={p_line:g})")
+        ax.set_xlim(-e_span, e_span)
+        ax.set_ylim(-de_span, de_span)
+        ax.set_xlabel(f"$e_{i}^{j}$ [rad]")
+        ax.set_ylabel(rf"$\dot e_{i}^{j}$ [rad/s]")
+        ax.title.set_fontsize(9)
+        ax.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"Phase portraits of (e, de) for element {i} of arm {j} on the fuzzy universe "
+                 f"|e| <= 1/G_e, |de| <= 1/G_de (control.phase_plane_plot)", fontsize=10)
+    return _png(fig)
+
+
+def _mu_colors(a: Analysis) -> dict[float, str]:
+    mus = sorted({c.mu for c in a.cases})
+    palette = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
+               "tab:olive"]
+    return {mu: palette[k % len(palette)] for k, mu in enumerate(mus)}
+
+
+def _fig_closed_loop_real(a: Analysis) -> bytes:
+    plt = _pyplot()
+    colors = _mu_colors(a)
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    for c in a.cases:
+        ax.plot(c.sweep.times, c.sweep.max_real_motion, _CASE_STYLE[c.case], marker=".", color=colors[c.mu],
+                lw=1.4, label=f"{CASE_LABELS[c.case]}, mu = {c.mu:g}")
+    ax.axhline(0, color="black", lw=0.9)
+    ax.set_xlabel("time along the desired trajectory t [s] (one cycle)")
+    ax.set_ylabel("max Re of the motion eigenvalues [1/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title("Closed-loop linearization at x_d(t): least stable motion mode over one cycle "
+                 "(> 0: unstable)", fontsize=10)
+    return _png(fig)
+
+
+def _fig_closed_loop_plane(a: Analysis) -> bytes:
+    plt = _pyplot()
+    colors = _mu_colors(a)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), sharey=False)
+    for ax, case in zip(axes, ("conventional", "dsmc_lower", "dsmc_upper"), strict=True):
+        for c in (c for c in a.cases if c.case == case):
+            motion = np.concatenate([pt.motion_eigenvalues for pt in c.sweep.points])
+            cons = np.concatenate([pt.constraint_eigenvalues for pt in c.sweep.points])
+            ax.scatter(motion.real, motion.imag, s=9, color=colors[c.mu], alpha=0.6, label=f"motion, mu = {c.mu:g}")
+            ax.scatter(cons.real, cons.imag, s=16, marker="x", color="0.5", alpha=0.5,
+                       label="constraint (Baumgarte)" if c.mu == min(colors) else None)
+        ax.axvline(0, color="black", lw=0.9)
+        ax.axvline(-a.alpha, color="0.5", lw=0.8, ls=":")
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("Re [1/s] (symlog)")
+        ax.set_ylabel("Im [1/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+        ax.set_title(CASE_LABELS[case], fontsize=9)
+    fig.suptitle(f"Closed-loop eigenvalues at {len(a.cases[0].sweep.points) if a.cases else 0} points of one "
+                 f"cycle; dotted: -alpha = {-a.alpha:g} 1/s", fontsize=10)
+    return _png(fig)
+
+
+def _fig_lyapunov(a: Analysis) -> bytes:
+    plt = _pyplot()
+    runs = a.lyapunov
+    fig, axes = plt.subplots(len(runs), 2, figsize=(12, 3.8 * len(runs)), squeeze=False, layout="constrained")
+    for row, run in enumerate(runs):
+        ax_v, ax_d = axes[row]
+        for arm in run["arms"]:
+            res = arm["result"]
+            step = max(1, res.t.size // 4000)
+            ax_v.semilogy(res.t[::step], np.maximum(res.V[::step], 1e-300), lw=1, label=f"arm {arm['arm']}")
+        ax_v.set_title(f"{run['controller']}: V = 1/2 s^T M s", fontsize=9)
+        ax_v.set_xlabel("t [s]")
+        ax_v.set_ylabel("V")
+        ax_v.grid(alpha=0.3, which="both")
+        ax_v.legend(fontsize=7)
+        res = run["arms"][0]["result"]
+        step = max(1, res.t.size // 4000)
+        sl = slice(1, None, step)
+        ax_d.plot(res.t[sl], res.dV_numeric[sl], lw=1, label="dV/dt (backward differences)")
+        ax_d.plot(res.t[sl], res.dV_left[sl], lw=1, ls="--", label="(A1.7) + hold term")
+        ax_d.plot(res.t[sl], res.bound_paper[sl], lw=0.8, color="tab:red", alpha=0.7,
+                  label="bound (A1.8), ideal u_F")
+        ax_d.axhline(0, color="black", lw=0.8)
+        scale = float(np.percentile(np.abs(res.dV_numeric[1:]), 50))
+        ax_d.set_yscale("symlog", linthresh=max(scale, 1e-12))
+        ax_d.set_title(f"{run['controller']}, arm 1: dV/dt (symlog)", fontsize=9)
+        ax_d.set_xlabel("t [s]")
+        ax_d.grid(alpha=0.3)
+        ax_d.legend(fontsize=7)
+    fig.suptitle("Lyapunov function along the recorded run", fontsize=10)
+    return _png(fig)
+
+
+def render_figures(a: Analysis) -> dict[str, tuple[str, bytes]]:
+    figs: dict[str, tuple[str, bytes]] = {
+        "condition20": ("Condition (20) per element and gain level", _fig_condition20(a)),
+        "condition23": ("Condition (23) per element and gain level", _fig_condition23(a)),
+        "poles": ("A2.2 poles", _fig_poles(a)),
+        "root_locus": ("Root locus over k", _fig_root_locus(a)),
+        "phase": ("Phase portraits", _fig_phase(a)),
+    }
+    if a.cases:
+        figs["closed_loop_real"] = ("Closed-loop: least stable motion mode over a cycle", _fig_closed_loop_real(a))
+        figs["closed_loop_plane"] = ("Closed-loop eigenvalues in the complex plane", _fig_closed_loop_plane(a))
+    if a.lyapunov:
+        figs["lyapunov"] = ("Lyapunov function along the run", _fig_lyapunov(a))
+    return figs
+
+
+# ---------------------------------------------------------------------------
+# report.html
+# ---------------------------------------------------------------------------
+_CSS = """
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 1.5em auto; max-width: 1200px;
+       color: #222; line-height: 1.4; padding: 0 1em; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { border-bottom: 2px solid #ddd; padding-bottom: 0.2em; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.85em; }
+th, td { border: 1px solid #bbb; padding: 3px 6px; text-align: right; }
+th { background: #f0f0f0; } td.l, th.l { text-align: left; }
+.pass { background: #d9f2d9; color: #0b5e0b; } .fail { background: #f9d0d0; color: #8a0000; font-weight: bold; }
+.info { background: #eef; color: #334; } .na { color: #888; }
+.banner { padding: 0.8em 1em; border-radius: 6px; font-size: 1.15em; margin: 0.8em 0; }
+.banner.pass { border: 2px solid #2a8a2a; } .banner.fail { border: 2px solid #b00000; }
+.note { background: #fffbe6; border-left: 4px solid #e0c000; padding: 0.5em 0.8em; margin: 0.6em 0; }
+figure { margin: 1em 0; } figcaption { font-size: 0.85em; color: #555; }
+img { max-width: 100%; border: 1px solid #ddd; }
+code { background: #f4f4f4; padding: 0 3px; }
+"""
+
+# Marks every image as rendered (decoded, naturalWidth > 0) once the page has loaded,
+# so a headless browser can verify the figures (data-rendered, and the body's summary).
+_SCRIPT = """
+window.addEventListener('load', function () {
+  var imgs = document.images, ok = 0;
+  for (var i = 0; i < imgs.length; i++) {
+    var good = imgs[i].complete && imgs[i].naturalWidth > 0;
+    imgs[i].setAttribute('data-rendered', good ? 'yes' : 'no');
+    if (good) { ok++; }
+  }
+  document.body.setAttribute('data-images-rendered', ok + '/' + imgs.length);
+  document.title = document.title + ' [figures rendered ' + ok + '/' + imgs.length + ']';
+});
+"""
+
+
+def _e(text: object) -> str:
+    return html.escape(str(text))
+
+
+def _num(x: float | None, digits: int = 4) -> str:
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    return f"{x:.{digits}g}"
+
+
+def _cell(value: float, holds: bool, counted: bool = True, digits: int = 4) -> str:
+    if not counted:
+        word = "holds" if holds else "fails"
+        return f'<td class="info">{_num(value, digits)} {word}<br><small>not counted</small></td>'
+    cls, word = ("pass", "PASS") if holds else ("fail", "FAIL")
+    return f'<td class="{cls}">{_num(value, digits)} {word}</td>'
+
+
+def _poles_text(poles: np.ndarray) -> str:
+    parts = []
+    for z in poles:
+        parts.append(f"{z.real:.4g}" if abs(z.imag) < 1e-12 * max(1.0, abs(z)) else f"{z.real:.4g}{z.imag:+.4g}j")
+    return ", ".join(parts)
+
+
+def _figure(a: Analysis, key: str) -> str:
+    if key not in a.figures:
+        return ""
+    caption, png = a.figures[key]
+    data = base64.b64encode(png).decode("ascii")
+    return (f'<figure><img alt="{_e(caption)}" data-figure="{_e(key)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{_e(caption)}</figcaption></figure>")
+
+
+def _summary_table(a: Analysis) -> str:
+    run = a.controllers_run
+    rows = []
+    head = ("<tr><th>arm</th><th>el.</th><th>m</th><th>c</th><th>&sigma;</th><th>h</th>"
+            "<th>(20) k_conv</th><th>(20) v1</th><th>(20) v2</th><th>(23) v2</th><th>(23) k_conv</th>"
+            "<th class='l'>poles at v2 [1/s]</th><th>least k (23)</th><th>p at least k</th><th>p at v2</th>"
+            "<th>scenario p</th><th>element</th></tr>")
+    for arm in a.gains_analysis.arms:
+        for i, el in enumerate(arm.elements, start=1):
+            lv = el.levels
+            ok = ((lv["k_conv"].holds_20 or "conventional" not in run)
+                  and ((lv["v1"].holds_20 and lv["v2"].holds_20 and lv["v2"].holds_23) or "dsmc" not in run))
+            verdict = '<td class="pass">PASS</td>' if ok else '<td class="fail">FAIL</td>'
+            rows.append(
+                f"<tr><td>{arm.arm}</td><td>{i}</td><td>{_num(el.m)}</td><td>{_num(el.c)}</td><td>{_num(el.sigma)}</td>"
+                f"<td>{_num(el.h)}</td>"
+                + _cell(lv["k_conv"].margin_20, lv["k_conv"].holds_20, "conventional" in run)
+                + _cell(lv["v1"].margin_20, lv["v1"].holds_20, "dsmc" in run)
+                + _cell(lv["v2"].margin_20, lv["v2"].holds_20, "dsmc" in run)
+                + _cell(lv["v2"].margin_23, lv["v2"].holds_23, "dsmc" in run)
+                + _cell(lv["k_conv"].margin_23, lv["k_conv"].holds_23, False)
+                + f"<td class='l'>{_poles_text(lv['v2'].poles)}</td><td>{_num(el.least_k)}</td>"
+                f"<td>{_num(lv['least_k'].p)}</td><td>{_num(lv['v2'].p)}</td><td>{_num(el.p_scenario)}</td>"
+                f"{verdict}</tr>")
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
+def _condition20_section(a: Analysis) -> str:
+    rows = []
+    for c in (c for c in a.conditions if c["condition"] == "(20)"):
+        arm = a.gains_analysis.arms[c["arm"] - 1]
+        eig = np.asarray(arm.condition_20[c["level"]].eigenvalues)
+        rows.append(f"<tr><td>{c['arm']}</td><td class='l'>{_e(c['controller'])}</td><td>{_e(c['level'])}</td>"
+                    f"<td class='l'>{', '.join(_num(v) for v in eig)}</td>"
+                    + _cell(c["margin"], c["holds"], c["counted"]) + "</tr>")
+    return ("<h2 id='c20'>Condition (20): K &minus; M&sigma; + C positive definite</h2>"
+            "<p>Theorem 1 needs <code>K - M sigma + C</code> positive definite. With diagonal <code>M, C, sigma</code> "
+            "and a diagonal <code>K</code> its eigenvalues are <code>k_i - m_i sigma_i + c_i</code>; the margin is "
+            "the smallest. The DSMC schedules <code>k_i</code> between <code>v1</code> and <code>v2</code>; (20) is "
+            "linear in K, so both ends cover every scheduled gain.</p>"
+            "<table><tr><th>arm</th><th class='l'>controller</th><th>K</th><th class='l'>eigenvalues</th>"
+            f"<th>margin (min eigenvalue)</th></tr>{''.join(rows)}</table>" + _figure(a, "condition20"))
+
+
+def _a22_section(a: Analysis) -> str:
+    groups = _unique_elements(a)
+    total = a.gains.n_arms * a.gains.n_segments
+    blocks = []
+    for _key, members in groups[:6]:
+        j, i = members[0]
+        el = a.gains_analysis.arms[j - 1].elements[i - 1]
+        rows = []
+        for name, lv in el.levels.items():
+            roots = _poles_text(lv.poles)
+            zeta = ", ".join(_num(z, 3) for z in lv.damping)
+            wn = ", ".join(_num(w, 4) for w in lv.natural_frequency)
+            rows.append(f"<tr><td class='l'>{_e(LEVEL_LABELS[name])}</td><td>{_num(lv.k)}</td>"
+                        f"<td class='l'>{roots}</td><td>{wn}</td><td>{zeta}</td>"
+                        + _cell(lv.margin_23, lv.holds_23, name == "v2" and "dsmc" in a.controllers_run)
+                        + f"<td>{_num(lv.p)}</td>"
+                        + ("<td class='pass'>stable</td>" if lv.stable else "<td class='fail'>UNSTABLE</td>")
+                        + "</tr>")
+        blocks.append(
+            f"<h3>{_e(_which(members, total))}: m = {_num(el.m)}, c = {_num(el.c)}, &sigma; = {_num(el.sigma)}, "
+            f"h = {_num(el.h)}</h3>"
+            "<table><tr><th class='l'>gain</th><th>k</th><th class='l'>poles (control.poles)</th><th>&omega;_n</th>"
+            "<th>&zeta;</th><th>(23) margin</th><th>p (slow root)</th><th>poles</th></tr>"
+            f"{''.join(rows)}</table>"
+            f"<p>Least k of (23): <b>{_num(el.least_k)}</b> N m s/rad (the break-in point of the root locus: a double "
+            f"root at {_num(-(el.c + el.least_k) / (2 * el.m))} 1/s), giving p = {_num(el.levels['least_k'].p)}; "
+            f"the scenario's p = {_num(el.p_scenario)}.</p>")
+    if len(groups) > 6:
+        blocks.append(f"<p>{len(groups) - 6} more parameter sets: see stability.json.</p>")
+    return ("<h2 id='a22'>Switching-line dynamics (A2.2) and condition (23)</h2>"
+            "<p>Near the switching line (u_F = 0) each error obeys "
+            "<code>m e'' + (c + k) e' + (sigma (c + k) - m sigma^2 + h) e = d</code>, an LTI system in "
+            "python-control (<code>control.ss</code>: states e, de; input d, a disturbance torque; outputs e, de, "
+            "s). Condition (23) is its discriminant &ge; 0 (real poles: the error moves along a straight line "
+            "<code>de = -p e</code>, p the slow root). h: "
+            f"{_e(a.h_source)}.</p>" + "".join(blocks) + _figure(a, "condition23") + _figure(a, "poles"))
+
+
+def _closed_loop_section(a: Analysis) -> str:
+    if not a.cases:
+        return "<h2 id='cl'>Closed-loop linearization</h2><p>No case could be linearized.</p>" + "".join(
+            f"<p class='note'>{_e(n)}</p>" for n in a.closed_loop_notes)
+    g_lo, g_hi = a.sector
+    rows = []
+    for c in a.cases:
+        j = _case_json(c)
+        stable = ("<td class='pass'>stable</td>" if c.sweep.stable
+                  else "<td class='fail'>UNSTABLE</td>")
+        dom = ", ".join(f"{n} ({v:.2f})" for n, v in j["dominant_states"][:3])
+        k_range = "" if j["k_eff_min"] == j["k_eff_max"] else ".." + _num(j["k_eff_max"])
+        crit = "" if c.case != "conventional" else (
+            "&gt; 200" if c.critical_gain is None else _num(c.critical_gain, 3))
+        on = j["on_solution"]
+        sol = (f"<td class='{'pass' if on else 'info'}'>{_num(j['solution_residual_max'], 2)}"
+               f"{'' if on else '<br><small>off a solution</small>'}</td>")
+        rows.append(f"<tr><td>{_num(c.mu)}{' (scenario)' if c.scenario_mu else ''}</td>"
+                    f"<td class='l'>{_e(CASE_LABELS[c.case])}</td>"
+                    f"<td>{_num(j['k_eff_min'])}{k_range}</td>"
+                    f"<td>{_num(j['max_real_motion'])}</td><td>{_num(j['time_of_max_s'], 3)}</td>{stable}"
+                    f"<td>{_num(j['max_real_full'])}</td>{sol}<td class='l'>{_e(dom)}</td><td>{crit}</td></tr>")
+    unstable = [c for c in a.cases if not c.sweep.stable]
+    finding = ""
+    if unstable:
+        worst = max(unstable, key=lambda c: float(np.max(c.sweep.max_real_motion)))
+        level = "k_conv" if worst.case == "conventional" else "v2"
+        cond_margin = min(arm.condition_20[level].margin for arm in a.gains_analysis.arms)
+        cond_text = (f"Condition (20) holds for this gain (margin {_num(cond_margin)}), yet the closed chain is "
+                     "unstable: " if cond_margin > 0 else f"Condition (20) fails too (margin {_num(cond_margin)}). ")
+        trend = ""
+        same = sorted((c for c in a.cases if c.case == worst.case), key=lambda c: c.mu)
+        if len(same) > 1:
+            trend = ("Over the friction coefficients analyzed, " + ", ".join(
+                f"mu = {_num(c.mu)}: max Re {_num(float(np.max(c.sweep.max_real_motion)))} 1/s, squeeze up to "
+                f"{_num(c.max_abs_fx, 3)} N" for c in same) + ". ")
+        finding = (
+            "<div class='note'><b>Finding:</b> the frozen-time linearization has motion eigenvalues with a positive "
+            f"real part for {len(unstable)} case(s); the worst is {_e(CASE_LABELS[worst.case])} at mu = "
+            f"{_num(worst.mu)}: max Re = {_num(float(np.max(worst.sweep.max_real_motion)))} 1/s. " + cond_text
+            + "(20) and (23) concern the decoupled per-element error dynamics with the load folded into h, while "
+            "the closed chain adds a geometric stiffness. To keep the contact forces in their friction cones the "
+            "force distribution squeezes the object along its axis (about m g / (2 mu) per contact); the squeeze "
+            "loads the arms in compression and, with a small gain, the chain buckles: the unstable mode is "
+            "dominated by the object's rotation and the arms' angles (see the table). " + trend
+            + "The last column gives the least uniform gain of the conventional law that keeps every frozen motion "
+            "eigenvalue stable over the cycle.</div>")
+    off = [c for c in a.cases if not _case_json(c)["on_solution"]]
+    if off:
+        finding += (
+            "<div class='note'><b>Off a solution.</b> For "
+            f"{len(off)} case(s) x_d(t) is not a solution of the closed loop (column max |f(x_d) - x_d'|: the plant's "
+            "rates at x_d differ from the reference's). The frozen A there carries a spurious Z' (the identity "
+            "Z A + Z' = F_alpha Z holds with Z' along f(x_d), not along the motion), so the eigenvalues of the whole "
+            "A (column 'max Re (all)') are not to be read; the motion eigenvalues do not involve Z' and vary "
+            "continuously from x_d to the nearby actual solution. They are frozen-time values at a nearby point, "
+            "not a proof either way.</div>")
+    notes = "".join(f"<p class='note'>{_e(n)}</p>" for n in a.closed_loop_notes)
+    n_pts = len(a.cases[0].sweep.points)
+    c0 = a.cases[0]
+    n_mot, n_con = c0.sweep.points[0].motion_eigenvalues.size, c0.sweep.points[0].constraint_eigenvalues.size
+    baum = max(_case_json(c)["baumgarte_residual_max"] for c in a.cases)
+    inv = max(_case_json(c)["tangent_invariance_residual_max"] for c in a.cases)
+    return (
+        "<h2 id='cl'>Closed-loop linearization along the desired trajectory</h2>"
+        "<p>The plant is the CasADi model behind the FMU (<code>fmu_plant.model.PlantModel.rhs</code>, the function "
+        "the FMU's equations and directional derivatives are generated from), closed by the law of Theorem 1 "
+        "(<code>controllers.dsmc.casadi_law</code>): <code>x' = f(x, T(x, r(t)) + d)</code>. At "
+        f"{n_pts} points x_d(t) of one cycle (desired angles and rates from the IK, object pose from the ellipse, "
+        "forces F_d from the force distribution at the nominal mass) <code>A = f_x + f_u T_x</code> and "
+        "<code>B = f_u</code> are exact CasADi Jacobians, kept as <code>control.ss</code> systems with named "
+        "signals (inputs arm&lt;j&gt;_d[i]: disturbance torques; outputs e, de, s). These are frozen-time "
+        "eigenvalues of a slowly time-varying system: indicative, not a proof. The sampled 1 ms loop is not "
+        "modelled.</p>"
+        f"<p><b>The DSMC law</b> is not differentiable at s = 0: its Table 1 term is positively homogeneous with "
+        f"kinks, <code>T_N = -g s_N</code> with g between {_num(g_lo, 3)} and {_num(g_hi, 3)} depending on the "
+        "direction (Table 2 gives k = v2 on the line). It acts on s only, so the DSMC is linearized as "
+        "<code>-k_eff s + H</code> with <code>k_eff = v2 + g G_de / G_c</code> at both ends of that sector.</p>"
+        f"<p><b>Constraint modes.</b> The {a.cases[0].sweep.points[0].system.nstates} states are redundant: "
+        f"the tips are bound to the object. The {n_con} constraint errors z = (G, &Phi;v) obey "
+        f"<code>z' = F_alpha z</code> exactly (Baumgarte, eigenvalues -alpha = {-a.alpha:g} 1/s, double), whatever "
+        f"the controller: checked as <code>Z A + Z' = F_alpha Z</code> to {baum:.1e} (relative). They are "
+        f"numerical stabilization, not motion. Writing <code>dx = N xi + Z^+ zeta</code> with N an orthonormal basis "
+        "of ker Z (the tangent space of the constraint manifold) carried along without rotation, the linearization "
+        "along a solution is exactly block-triangular: <code>zeta' = F_alpha zeta</code>, <code>xi' = N^T A N xi "
+        f"+ (coupling) zeta</code>. The {n_mot} motion eigenvalues are those of <code>N^T A N</code> (they do not "
+        "depend on the choice of N); the verdict uses them. The frozen A itself also carries the rotation of ker Z "
+        f"along the trajectory (<code>Z'</code>; ker Z is invariant under A up to {inv:.1e}), so the eigenvalues "
+        "of the whole A (column 'max Re (all)') differ slightly. In the complex-plane figure the grey crosses "
+        "are the frozen values of the constraint modes (Z A Z^+; they scatter around -alpha because a double "
+        "eigenvalue is sensitive to that term).</p>"
+        "<table><tr><th>mu</th><th class='l'>case</th><th>k_eff</th><th>max Re (motion) [1/s]</th><th>at t [s]</th>"
+        "<th>verdict</th><th>max Re (all)</th><th>max |f(x_d) - x_d'|</th>"
+        "<th class='l'>dominant states of the least stable mode</th>"
+        f"<th>critical k (conv. law)</th></tr>{''.join(rows)}</table>"
+        + finding + notes + _figure(a, "closed_loop_real") + _figure(a, "closed_loop_plane"))
+
+
+def _lyapunov_section(a: Analysis) -> str:
+    if not a.lyapunov:
+        return ("<h2 id='lyap'>Lyapunov function along a run</h2><p class='na'>No run given (use "
+                "<code>--run DIR</code> with a directory written by <code>tentacle-cosim run</code>).</p>")
+    rows = []
+    for run in a.lyapunov:
+        for arm in run["arms"]:
+            s = arm["summary"]
+            resolved = s["identity_rel_rms"] < 0.1
+            ident = (f"<td class='{'pass' if resolved else 'info'}'>{_num(s['identity_rel_rms'], 2)} "
+                     f"{'resolved' if resolved else 'not resolved'}"
+                     f"{'' if run['identity_exact'] else '<br><small>plant is not the model</small>'}</td>")
+            rows.append(
+                f"<tr><td class='l'>{_e(run['controller'])}</td><td>{arm['arm']}</td><td>{s['samples']}</td>"
+                f"<td>{_num(s['V_start'], 3)}</td><td>{_num(s['V_max'], 3)}</td>"
+                f"<td>{_num(s['V_mean_second_half'], 3)}</td><td>{_num(s['V_end'], 3)}</td>"
+                f"<td>{100 * s['fraction_dV_nonpositive']:.1f} %</td>"
+                f"<td>{100 * s['fraction_A17_nonpositive']:.1f} %</td>"
+                f"{ident}<td>{_num(s['hold_rel_rms'], 2)}</td><td>{_num(run['fast_step_ratio'], 2)}</td>"
+                f"<td>{100 * s['fraction_paper_bound_negative']:.1f} %</td>"
+                f"<td>{100 * s['fraction_dV_within_paper_bound']:.1f} %</td>"
+                f"<td>{100 * s['fraction_condition_21']:.1f} %</td></tr>")
+    dirs = ", ".join(_e(r["directory"]) for r in a.lyapunov)
+    masses = {(r.get("true_mass_kg"), r.get("nominal_mass_kg")) for r in a.lyapunov}
+    mass_text = "; ".join(f"true load {_num(t)} kg, nominal {_num(n)} kg" for t, n in masses if t is not None)
+    return (
+        "<h2 id='lyap'>Lyapunov function along the recorded run</h2>"
+        f"<p>Run: {dirs}{' (' + mass_text + ')' if mass_text else ''}. What is checked, at every recorded sample: "
+        "V = &frac12; s<sup>T</sup> M s from the recorded s and the controller's M, and dV/dt by backward "
+        "differences; the identity (A1.7) <code>-s^T (K - M sigma + C) s - s^T dH + s^T u_F</code> from the "
+        "recorded k, u_F, q, the measured contact forces F and the controller's F^M "
+        "(<code>dH = D(q)(F - F^M)</code>): the value of dV/dt if the law acted continuously. The run is a sampled "
+        "loop (the torque is held for a step, and the recorded F belongs to the torque held before), so the exact "
+        "left derivative at a sample is (A1.7) plus the hold term <code>s_k^T (T_{k-1} - T_k)</code>; its "
+        "agreement with the backward differences checks the recording and the identity (exact for the lightweight "
+        "plant whose M, C are the controller's). It is resolved only when the error dynamics are slow against the "
+        "step: the column (c + k_eff) h / m compares the fast root with the recording step h (for the DSMC, "
+        "k_eff includes the fuzzy term's boundary-layer gain). Then the bound (A1.8) as written, for the ideal "
+        "<code>u_F = -k_F sgn s</code> (where it is negative it proves decrease), and condition (21), "
+        "<code>k_F &ge; |dH_i|</code> (the conventional law has no robust term: k_F = 0). Not checked: anything "
+        "between samples. V does not go to zero when the load differs from the mass the forces are distributed "
+        "for (load estimation off): the fuzzy term's "
+        "boundary layer leaves s at a steady offset, V fluctuates there, and about half of the samples then have "
+        "dV/dt &gt; 0.</p>"
+        "<table><tr><th class='l'>controller</th><th>arm</th><th>samples</th><th>V(0)</th><th>max V</th>"
+        "<th>mean V, 2nd half</th><th>V(end)</th><th>dV/dt &le; 0</th><th>(A1.7) &le; 0</th>"
+        "<th>identity: rel. RMS of dV/dt - left derivative</th><th>hold term / (A1.7) (RMS)</th>"
+        "<th>(c + k_eff) h / m</th><th>(A1.8) ideal &lt; 0</th><th>dV/dt &le; (A1.8) ideal</th>"
+        f"<th>(21) holds</th></tr>{''.join(rows)}</table>" + _figure(a, "lyapunov"))
+
+
+def render_html(a: Analysis) -> str:
+    """The self-contained ``report.html``.
+
+    Figures are embedded as base64 PNG data URIs, so the file reads without the
+    tool or a network. An inline script marks every ``<img>`` with
+    ``data-rendered="yes"`` once decoded (``naturalWidth > 0``) and sets the
+    body's ``data-images-rendered="k/n"`` (used by the headless-browser test);
+    without scripts the report reads the same.
+
+    Parameters
+    ----------
+    a : Analysis
+        From :func:`analyze_scenario` (with figures).
+
+    Returns
+    -------
+    str
+        The HTML document.
+    """
+    ok = a.all_conditions_hold
+    failed = a.failed
+    if ok:
+        banner = ("<div class='banner pass'><b>ALL CONDITIONS HOLD</b> &mdash; all "
+                  f"{sum(c['counted'] for c in a.conditions)} counted conditions hold "
+                  "(see the summary for their margins).</div>")
+    else:
+        items = "".join(
+            f"<li>{_e(c['condition'])} {_e(c['controller'])} at {_e(c['level'])}, arm {c['arm'] or '-'}"
+            f"{'' if c['element'] is None else ', element ' + str(c['element'])}: margin {_num(c['margin'])} "
+            f"&mdash; {_e(c['text'])}</li>" for c in failed[:30])
+        more = f"<li>... {len(failed) - 30} more</li>" if len(failed) > 30 else ""
+        banner = (f"<div class='banner fail'><b>CONDITION FAILS</b> &mdash; {len(failed)} counted condition(s) "
+                  f"fail:<ul>{items}{more}</ul></div>")
+    unstable = [c for c in a.cases if not c.sweep.stable]
+    cl_note = ""
+    if unstable:
+        cl_note = ("<div class='note'>Closed-loop linearization: unstable frozen eigenvalues for "
+                   + "; ".join(f"{_e(CASE_LABELS[c.case])}, mu = {_num(c.mu)} (max Re "
+                               f"{_num(float(np.max(c.sweep.max_real_motion)))} 1/s)" for c in unstable)
+                   + (". Counted (--strict)." if a.strict else ". Not counted in the verdict (use --strict).")
+                   + " See <a href='#cl'>the closed-loop section</a>.</div>")
+    run = ", ".join(sorted(a.controllers_run))
+    d = a.scenario.data
+    body = (
+        f"<h1>Stability report</h1><p>Scenario: <b>{_e(a.scenario.source)}</b>; plant "
+        f"{d['plant']['arms']} &times; {d['plant']['segments']} {_e(d['plant']['arm_model'])}; controller "
+        f"{_e(d['controller']['type'])} (conditions counted for: {_e(run)}). Written by "
+        "<code>tentacle-cosim analyze</code>; the numbers are in <code>stability.json</code> beside this file.</p>"
+        + banner + cl_note
+        + "<p>Contents: <a href='#summary'>summary</a> &middot; <a href='#c20'>condition (20)</a> &middot; "
+        "<a href='#a22'>switching-line dynamics, condition (23)</a> &middot; <a href='#rl'>root locus</a> &middot; "
+        "<a href='#pp'>phase portraits</a> &middot; <a href='#cl'>closed-loop linearization</a> &middot; "
+        "<a href='#lyap'>Lyapunov check</a></p>"
+        "<h2 id='summary'>Summary per arm and element</h2>"
+        "<p>Margins: (20) <code>k - m sigma + c</code> (&gt; 0 holds), (23) the discriminant (&ge; 0 holds). "
+        "Green PASS / red FAIL: counted conditions; blue: shown, not counted (a controller the scenario does not "
+        "run, or (23) at a gain where the paper does not require it).</p>"
+        + _summary_table(a) + _condition20_section(a) + _a22_section(a)
+        + "<h2 id='rl'>Root locus over k</h2><p>The A2.2 characteristic polynomial is "
+        "<code>m l^2 + c l + (c sigma - m sigma^2 + h) + k (l + sigma)</code>: the negative-feedback root locus "
+        "of <code>(s + sigma) / (m s^2 + c s + c sigma - m sigma^2 + h)</code> (control.root_locus_map). "
+        "The complex branch breaks in on the real axis at the least k of (23); above it one pole tends to "
+        "the zero -sigma, the other to -infinity.</p>" + _figure(a, "root_locus")
+        + "<h2 id='pp'>Phase portraits</h2><p>Streamlines of (e, de) near the switching line for the conventional "
+        "gain, for the DSMC's gain on the new line (both linear A2.2) and for the fuzzy DSMC itself (Table 1 "
+        "torque and Table 2 gain, a control.nlsys; no u_F = 0 simplification). Dashed: s = 0; red dotted: "
+        "s* = de + p e = 0; orange: two trajectories (control.input_output_response) from the dots.</p>"
+        + _figure(a, "phase")
+        + _closed_loop_section(a) + _lyapunov_section(a))
+    title = "Stability report: " + ("all conditions hold" if ok else "CONDITION FAILS")
+    return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
+            f"<title>{_e(title)}</title><style>{_CSS}</style><script>{_SCRIPT}</script></head>"
+            f"<body data-all-conditions-hold='{'true' if ok else 'false'}'>{body}</body></html>\n")
+
+
