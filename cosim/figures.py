@@ -8,10 +8,12 @@ again without re-running.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -56,123 +58,337 @@ def _element(meta: dict[str, Any]) -> tuple[int, int]:
     return int(meta.get("arm", 1)), int(meta.get("element", 5))
 
 
-def fig_gain(r: Results, out: Path) -> Path:
-    """Fig. 8: the scheduled gain k_i^j over time."""
-    j, i = _element(r.meta)
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    ax.plot(r.t, r[f"controller.arm{j}.k[{i}]"], lw=1.2)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"$k_{i}^{j}$ [N m s/rad]")
-    ax.set_title(f"Fig. 8 - DSMC gain $k_{i}^{j}$ (v1 = {r.meta.get('v1', '?')}, v2 = {r.meta.get('v2', '?')})")
-    ax.grid(alpha=0.3)
-    return _save(fig, out / "fig08_gain_k.png")
+#: The start-up window shown apart (s): the contact forces and the gain settle within it, and the t = 0 sample
+#: (the plant at rest against a moving reference) would otherwise set the scales of the whole run.
+STARTUP_S = 0.1
 
 
-def fig_errors(r: Results, out: Path) -> Path:
-    """Fig. 9: e_i^j and de_i^j over time."""
+def _startup(r: Results) -> float:
+    """The start-up window of ``r``: :data:`STARTUP_S`, at most half the run."""
+    return min(STARTUP_S, 0.5 * float(r.t[-1] - r.t[0])) if r.t.size > 1 else STARTUP_S
+
+
+def _settled(r: Results) -> float:
+    """Start of the 'settled' part: after the reach time (summary.json) and the start-up window."""
+    reach = r.summary.get("reach_time_s")
+    t_s = max(float(reach) if reach is not None else 0.0, _startup(r))
+    return t_s if t_s < r.t[-1] else _startup(r)
+
+
+def _limits(*arrays: np.ndarray, include: tuple[float, ...] = (), pad: float = 0.06) -> tuple[float, float]:
+    """Axis limits from the finite data (and the values in ``include``), padded by ``pad`` of the span."""
+    vals = np.concatenate([np.asarray(a, dtype=float).ravel() for a in arrays] + [np.asarray(include, float)])
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(vals.min()), float(vals.max())
+    span = hi - lo
+    if span <= 1e-12 * max(abs(lo), abs(hi), 1e-300):
+        span = max(abs(hi), 1e-12) * 0.02
+    return lo - pad * span, hi + pad * span
+
+
+def _plain_ticks(ax: plt.Axes) -> None:
+    """No offset ('1e-5+1') on either axis: ticks read as the values."""
+    for axis in (ax.xaxis, ax.yaxis):
+        fmt = axis.get_major_formatter()
+        if isinstance(fmt, matplotlib.ticker.ScalarFormatter):
+            fmt.set_useOffset(False)
+
+
+def gain_figure(r: Results) -> plt.Figure:
+    """Fig. 8: the scheduled gain k_i^j: the start-up (where it goes from v1 to v2) and the whole run."""
     j, i = _element(r.meta)
-    fig, axes = plt.subplots(2, 1, figsize=(7, 4.8), sharex=True)
-    axes[0].plot(r.t, r[f"controller.arm{j}.e[{i}]"] * 1e3, lw=1.0)
-    axes[0].set_ylabel(f"$e_{i}^{j}$ [mrad]")
-    axes[1].plot(r.t, r[f"controller.arm{j}.de[{i}]"] * 1e3, lw=1.0, color="tab:orange")
-    axes[1].set_ylabel(rf"$\dot e_{i}^{j}$ [mrad/s]")
-    axes[1].set_xlabel("time [s]")
-    axes[0].set_title(f"Fig. 9 - position error and error rate of element {i}, arm {j}")
-    for ax in axes:
+    k = r[f"controller.arm{j}.k[{i}]"]
+    v1, v2 = r.meta.get("v1"), r.meta.get("v2")
+    switch = r.summary.get("gain_switch_time_s")
+    window = min(max(STARTUP_S, 4.0 * switch if switch else 0.0), float(r.t[-1]))
+    refs = tuple(float(v) for v in (v1, v2) if v is not None)
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.4), width_ratios=[1, 1.5], layout="constrained")
+    near = r.t <= window
+    ax0.plot(r.t[near] * 1e3, k[near], lw=1.4, drawstyle="steps-post", gid="gain")
+    ax1.plot(r.t, k, lw=1.2, gid="gain")
+    ax1.axvspan(0.0, window, color="0.85", zorder=0, label=f"left: first {window * 1e3:.0f} ms")
+    for ax in (ax0, ax1):
+        for v, name, color in ((v1, "v1", "tab:green"), (v2, "v2", "tab:red")):
+            if v is not None:
+                ax.axhline(float(v), color=color, ls=":", lw=1, label=f"{name} = {float(v):g}")
+        ax.set_ylim(*_limits(k, include=refs))
         ax.grid(alpha=0.3)
-    return _save(fig, out / "fig09_errors.png")
+        ax.set_ylabel(f"$k_{i}^{j}$ [N m s/rad]")
+    ax0.set_xlim(0.0, window * 1e3)
+    ax0.set_xlabel("time [ms]")
+    if switch is not None:
+        ax0.axvline(float(switch) * 1e3, color="0.3", lw=0.8, ls="--",
+                    label=f"k reaches (v1+v2)/2 at {float(switch) * 1e3:.0f} ms")
+    ax0.set_title(f"start-up: first {window * 1e3:.0f} ms", fontsize=10)
+    ax0.legend(fontsize=7, loc="lower right")
+    ax1.set_xlim(0.0, float(r.t[-1]))
+    ax1.set_xlabel("time [s]")
+    ax1.set_title("whole run", fontsize=10)
+    ax1.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Fig. 8 - DSMC gain $k_{i}^{j}$ of element {i}, arm {j} (Table 2: v1 off the switching line, "
+                 "v2 on it)", fontsize=11)
+    return fig
 
 
-def fig_phase(r: Results, out: Path, label: str, filename: str, number: int) -> Path:
-    """Figs. 10 and 11: the trajectory in the (e, de) plane with both switching lines."""
+def fig_gain(r: Results, out: Path) -> Path:
+    """Fig. 8 as ``fig08_gain_k.png``; see :func:`gain_figure`."""
+    return _save(gain_figure(r), out / "fig08_gain_k.png")
+
+
+def errors_figure(r: Results) -> plt.Figure:
+    """Fig. 9: e and de of the followed element, whole run and, on their own scales, after reaching."""
     j, i = _element(r.meta)
     e = r[f"controller.arm{j}.e[{i}]"] * 1e3
     de = r[f"controller.arm{j}.de[{i}]"] * 1e3
+    t_s = _settled(r)
+    late = r.t >= t_s
+    fig, axes = plt.subplots(2, 2, figsize=(11, 5.2), sharex="col", layout="constrained")
+    for row, (y, label, color) in enumerate(((e, f"$e_{i}^{j}$ [mrad]", "tab:blue"),
+                                             (de, rf"$\dot e_{i}^{j}$ [mrad/s]", "tab:orange"))):
+        ax_all, ax_late = axes[row]
+        ax_all.plot(r.t, y, lw=1.0, color=color)
+        ax_all.set_ylim(*_limits(y))
+        ax_late.plot(r.t[late], y[late], lw=1.0, color=color)
+        ax_late.set_ylim(*_limits(y[late], include=(0.0,)))
+        ax_late.set_xlim(t_s, float(r.t[-1]))
+        for ax in (ax_all, ax_late):
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            ax.axhline(0.0, color="0.3", lw=0.6)
+            _plain_ticks(ax)
+    axes[0][0].set_title("whole run (reaching phase at full scale)", fontsize=10)
+    axes[0][1].set_title(f"t >= {t_s:.3g} s (after reaching): own scale", fontsize=10)
+    for ax in axes[1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"Fig. 9 - position error and error rate of element {i}, arm {j}", fontsize=11)
+    return fig
+
+
+def fig_errors(r: Results, out: Path) -> Path:
+    """Fig. 9 as ``fig09_errors.png``; see :func:`errors_figure`."""
+    return _save(errors_figure(r), out / "fig09_errors.png")
+
+
+def _phase_data(r: Results) -> tuple[np.ndarray, np.ndarray]:
+    j, i = _element(r.meta)
+    return r[f"controller.arm{j}.e[{i}]"] * 1e3, r[f"controller.arm{j}.de[{i}]"] * 1e3
+
+
+def phase_limits(*runs: Results) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Common (e, de) limits [mrad, mrad/s] of the runs: Figs. 10 and 11 at the same scale."""
+    data = [_phase_data(r) for r in runs]
+    return (_limits(*(e for e, _ in data), include=(0.0,)), _limits(*(de for _, de in data), include=(0.0,)))
+
+
+def phase_figure(r: Results, label: str, number: int,
+                 limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> plt.Figure:
+    """Figs. 10 and 11: the (e, de) trajectory with both switching lines, and a zoom on them.
+
+    Left: the (e, de) plane at ``limits`` (shared by Figs. 10 and 11 when both runs exist), with
+    ``s = de + sigma e = 0`` and ``s* = de + p e = 0``. Right: after reaching, the distance from
+    the first line, ``s = de + sigma e`` against ``e``: there the lines are ``s = 0`` and
+    ``s = (sigma - p) e``, apart at any scale, and the trajectory shows which one it slides on.
+    """
+    j, i = _element(r.meta)
+    e, de = _phase_data(r)
     sigma = float(r.meta.get("sigma", 1.0))
     p = float(r.meta.get("p", 1.03))
-    fig, ax = plt.subplots(figsize=(5.6, 5))
+    (x_lo, x_hi), (y_lo, y_hi) = limits if limits is not None else phase_limits(r)
+    fig, (ax, az) = plt.subplots(1, 2, figsize=(11, 4.8), layout="constrained")
     ax.plot(e, de, lw=0.9, label="trajectory")
     ax.plot(e[0], de[0], "o", color="tab:green", label="start")
-    span = max(np.abs(e).max(), 1e-6)
-    xs = np.linspace(-span, span, 3)
-    ax.plot(xs, -sigma * xs, "k--", lw=1, label=rf"$s = \dot e + \sigma e = 0$ ($\sigma$={sigma:g})")
-    ax.plot(xs, -p * xs, "r:", lw=1.3, label=rf"$s^* = \dot e + p e = 0$ (p={p:g})")
+    xs = np.array([x_lo, x_hi])
+    ax.plot(xs, -sigma * xs, "k--", lw=1, gid="sigma_line", label=rf"$s = \dot e + \sigma e = 0$ ($\sigma$={sigma:g})")
+    ax.plot(xs, -p * xs, "r:", lw=1.3, gid="p_line", label=rf"$s^* = \dot e + p e = 0$ (p={p:g})")
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(y_lo, y_hi)
     ax.set_xlabel(f"$e_{i}^{j}$ [mrad]")
     ax.set_ylabel(rf"$\dot e_{i}^{j}$ [mrad/s]")
-    ax.set_title(f"Fig. {number} - phase plane, {label}")
+    ax.set_title("phase plane" + (" (same scale as Figs. 10 and 11)" if limits is not None else ""), fontsize=10)
     ax.grid(alpha=0.3)
-    lim = max(np.abs(de).max(), 1e-6) * 1.1
-    ax.set_ylim(-lim, lim)
     ax.legend(fontsize=8, loc="best")
-    return _save(fig, out / filename)
+    t_s = _settled(r)
+    late = r.t >= t_s
+    s = de + sigma * e
+    zx = _limits(e[late], include=(0.0,))
+    zxs = np.array(zx)
+    az.plot(e[late], s[late], lw=0.9, label=f"trajectory, t >= {t_s:.3g} s")
+    az.plot(zxs, 0.0 * zxs, "k--", lw=1.2, gid="sigma_line_zoom", label=r"$s = 0$")
+    az.plot(zxs, (sigma - p) * zxs, "r:", lw=1.6, gid="p_line_zoom", label=r"$s^* = 0$: $s = (\sigma - p) e$")
+    az.set_xlim(*zx)
+    az.set_ylim(*_limits(s[late], (sigma - p) * zxs, include=(0.0,)))
+    az.set_xlabel(f"$e_{i}^{j}$ [mrad]")
+    az.set_ylabel(rf"$s = \dot e_{i}^{j} + \sigma e_{i}^{j}$ [mrad/s]")
+    az.set_title("zoom after reaching: distance from s = 0", fontsize=10)
+    az.grid(alpha=0.3)
+    az.legend(fontsize=8, loc="best")
+    for a in (ax, az):
+        _plain_ticks(a)
+    fig.suptitle(f"Fig. {number} - phase plane of element {i}, arm {j}, {label}", fontsize=11)
+    return fig
 
 
-def fig_object_path(r: Results, out: Path) -> Path:
-    """Fig. 12: desired and actual path of the object centre."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    ax = axes[0]
+def fig_phase(r: Results, out: Path, label: str, filename: str, number: int,
+              limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> Path:
+    """Figs. 10 and 11 as PNG; see :func:`phase_figure`."""
+    return _save(phase_figure(r, label, number, limits), out / filename)
+
+
+def _object_error(r: Results) -> np.ndarray:
+    return np.hypot(r["plant.object.x"] - r["trajectory.object.x_d"], r["plant.object.z"] - r["trajectory.object.z_d"])
+
+
+def object_path_figure(r: Results, baseline: Results | None = None) -> plt.Figure:
+    """Fig. 12: desired and actual path of the object centre, and the error, with the conventional baseline."""
+    runs = [(r, str(r.meta.get("controller", "run")), "tab:blue", 1.2)]
+    if baseline is not None:
+        runs.append((baseline, "conventional", "tab:orange", 1.0))
+    fig, (ax, ae) = plt.subplots(1, 2, figsize=(11.5, 4.3), width_ratios=[1.1, 1], layout="constrained")
     ax.plot(r["trajectory.object.x_d"], r["trajectory.object.z_d"], "k--", lw=1, label="desired")
-    ax.plot(r["plant.object.x"], r["plant.object.z"], lw=1, label="actual")
+    for run, name, color, lw in runs:
+        ax.plot(run["plant.object.x"], run["plant.object.z"], lw=lw, color=color, gid=f"path_{name}",
+                label=f"actual, {name}")
+    ax.plot(r["plant.object.x"][0], r["plant.object.z"][0], "o", color="tab:green", label="start")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title("Fig. 12 - object centre path")
-    ax.legend(fontsize=8)
+    ax.set_title("object centre path", fontsize=10)
+    ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
-    err = np.hypot(r["plant.object.x"] - r["trajectory.object.x_d"], r["plant.object.z"] - r["trajectory.object.z_d"])
-    axes[1].semilogy(r.t, np.maximum(err, 1e-12) * 1e3)
+    positives = []
+    for run, name, color, lw in runs:
+        err = _object_error(run) * 1e3
+        ae.plot(run.t, np.maximum(err, 1e-300), lw=lw, color=color, gid=f"error_{name}", label=name)
+        later = err[1:]
+        positives.append(later[later > 0])
+    vals = np.concatenate(positives) if positives else np.array([])
+    if vals.size:
+        # the t = 0 sample is left out: on the path it is round-off (1e-12 mm) and would add decades of nothing
+        ae.set_yscale("log")
+        ae.set_ylim(float(vals.min()) / 2.0, float(vals.max()) * 2.0)
     period = r.meta.get("period_s")
     if period:
         for c in range(1, int(r.t[-1] / period) + 1):
-            axes[1].axvline(c * period, color="gray", lw=0.8, ls=":")
-    axes[1].set_xlabel("time [s]")
-    axes[1].set_ylabel("tracking error [mm]")
-    axes[1].set_title("object centre error (dotted: cycle ends)")
-    axes[1].grid(alpha=0.3, which="both")
-    return _save(fig, out / "fig12_object_path.png")
+            ae.axvline(c * period, color="gray", lw=0.8, ls=":")
+    ae.set_xlim(0.0, float(r.t[-1]))
+    ae.set_xlabel("time [s]")
+    ae.set_ylabel("object centre error [mm]")
+    ae.set_title("tracking error (dotted: cycle ends)", fontsize=10)
+    ae.grid(alpha=0.3, which="both")
+    ae.legend(fontsize=8, loc="upper right")
+    fig.suptitle("Fig. 12 - object trajectory" + (", DSMC and the conventional baseline" if baseline else ""),
+                 fontsize=11)
+    return fig
+
+
+def fig_object_path(r: Results, out: Path, baseline: Results | None = None) -> Path:
+    """Fig. 12 as ``fig12_object_path.png``; see :func:`object_path_figure`."""
+    return _save(object_path_figure(r, baseline), out / "fig12_object_path.png")
+
+
+def forces_figure(r: Results) -> plt.Figure:
+    """Contact forces (actual and distributed): the start-up and, on the scale after it, the whole run."""
+    n_arms = int(r.meta.get("n_arms", 2))
+    f_max = float(r.meta.get("f_max", 50.0))
+    w = _startup(r)
+    early, late = r.t <= w, r.t > w
+    fig, axes = plt.subplots(2, 2, figsize=(11, 5.6), sharex="col", width_ratios=[1, 2.2], layout="constrained")
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
+    handles = []
+    drawn = False
+    for row, c in enumerate(("x", "z")):
+        ax_e, ax_l = axes[row]
+        series = []
+        for j in range(1, n_arms + 1):
+            # arm 1 wide and light under a thin arm 2: equal forces (the symmetric squeeze) stay visible
+            width, alpha = (3.2, 0.45) if j == 1 else (1.1, 1.0)
+            actual = r[f"plant.arm{j}.F.{c}"]
+            series.append(actual)
+            for ax, sel in ((ax_e, early), (ax_l, slice(None))):
+                line, = ax.plot(r.t[sel], actual[sel], lw=width, alpha=alpha, color=colors[(j - 1) % 4],
+                                label=f"arm {j} actual")
+                if r.has(f"force.arm{j}.F_d.{c}"):
+                    dist, = ax.plot(r.t[sel], r[f"force.arm{j}.F_d.{c}"][sel], "--", lw=1, color="k" if j == 1
+                                    else "0.45", label=f"arm {j} distributed")
+                    if row == 0 and ax is ax_l:
+                        handles += [line, dist]
+                elif row == 0 and ax is ax_l:
+                    handles.append(line)
+        ax_l.set_ylim(*_limits(*(x[late] for x in series)))
+        ax_e.set_ylim(*_limits(*series))
+        if n_arms >= 2:
+            gap = float(np.max(np.abs(series[0][late] - series[1][late])))
+            span = float(np.ptp(np.concatenate([x[late] for x in series])))
+            if gap < 0.05 * max(span, 1e-12):
+                ax_l.text(0.01, 0.03, f"arms 1 and 2 within {gap:.2g} N of each other", transform=ax_l.transAxes,
+                          fontsize=8, color="0.25")
+        peak = max(float(np.max(np.abs(x[early]))) for x in series)
+        ax_e.set_title(f"start-up, first {w * 1e3:.0f} ms" if row == 0 else "", fontsize=10)
+        ax_l.set_title(f"whole run, scale of t > {w * 1e3:.0f} ms (start-up peak {peak:.3g} N at left)"
+                       if row == 0 else "", fontsize=10)
+        for ax in (ax_e, ax_l):
+            ax.set_ylabel(f"$F_{c}$ [N]")
+            ax.grid(alpha=0.3)
+            lo, hi = ax.get_ylim()
+            for sign in (-1, 1):
+                if lo < sign * f_max < hi:
+                    drawn = True
+                    ax.axhline(sign * f_max, color="red", lw=1, ls=":")
+    axes[1][0].set_xlabel("time [s]")
+    axes[1][1].set_xlabel("time [s]")
+    axes[1][0].set_xlim(0.0, w)
+    axes[1][1].set_xlim(0.0, float(r.t[-1]))
+    where = "red dotted lines" if drawn else "outside every panel's range"
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
+    fig.suptitle(f"contact forces on the object (limits +/-{f_max:g} N: {where})", fontsize=11)
+    return fig
 
 
 def fig_forces(r: Results, out: Path) -> Path:
-    """Contact forces (actual and distributed) against their limits."""
-    n_arms = int(r.meta.get("n_arms", 2))
-    f_max = float(r.meta.get("f_max", 50.0))
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    for j in range(1, n_arms + 1):
-        for ax, c in zip(axes, ("x", "z"), strict=True):
-            line, = ax.plot(r.t, r[f"plant.arm{j}.F.{c}"], lw=1, label=f"arm {j} actual")
-            if r.has(f"force.arm{j}.F_d.{c}"):
-                ax.plot(r.t, r[f"force.arm{j}.F_d.{c}"], "--", lw=1, color=line.get_color(),
-                        label=f"arm {j} distributed")
-    drawn = False
-    for ax, c in zip(axes, ("x", "z"), strict=True):
-        ax.set_ylabel(f"$F_{c}$ [N]")
-        ax.grid(alpha=0.3)
-        if np.abs(ax.get_ylim()).max() > 0.5 * f_max:
-            drawn = True
-            for s in (-1, 1):
-                ax.axhline(s * f_max, color="red", lw=1, ls=":")
-        ax.legend(fontsize=7, ncol=2)
-    where = "red dotted lines" if drawn else "far outside the plotted range"
-    axes[0].set_title(f"contact forces on the object (limits +/-{f_max:g} N: {where})")
-    axes[1].set_xlabel("time [s]")
-    return _save(fig, out / "forces.png")
+    """``forces.png``; see :func:`forces_figure`."""
+    return _save(forces_figure(r), out / "forces.png")
+
+
+def mass_estimate_figure(r: Results) -> plt.Figure:
+    """The load-mass estimate against the true and the nominal mass, and its deviation in grams."""
+    m = r[MASS_ESTIMATE]
+    true, nominal = r.meta.get("true_mass_kg"), r.meta.get("nominal_mass_kg")
+    ref = float(true) if true is not None else float(np.median(m))
+    fig, (ax, ad) = plt.subplots(2, 1, figsize=(8.5, 5), sharex=True, height_ratios=[1.3, 1], layout="constrained")
+    ax.plot(r.t, m, lw=1.4, label="estimate", gid="estimate")
+    if true is not None and nominal is not None and math.isclose(float(true), float(nominal)):
+        ax.axhline(float(true), color="k", ls=":", lw=1.2, label=f"true (plant) = nominal = {float(true):g} kg")
+    else:
+        if true is not None:
+            ax.axhline(float(true), color="k", ls=":", lw=1.2, label=f"true (plant) {float(true):g} kg")
+        if nominal is not None:
+            ax.axhline(float(nominal), color="tab:red", ls="--", lw=1.2, label=f"nominal {float(nominal):g} kg")
+    refs = tuple(float(v) for v in (true, nominal) if v is not None)
+    lo, hi = _limits(m, include=refs)
+    half = max(0.5 * (hi - lo), 0.02 * abs(ref))  # at least +/-2 %: estimator noise is not blown up to full height
+    mid = 0.5 * (lo + hi)
+    ax.set_ylim(mid - half, mid + half)
+    ax.set_ylabel("load mass [kg]")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title("load-mass estimate used by the force distribution", fontsize=11)
+    dev = (m - ref) * 1e3
+    ad.plot(r.t, dev, lw=1.0, color="tab:blue")
+    ad.axhline(0.0, color="k", ls=":", lw=1)
+    ad.set_ylim(*_limits(dev, include=(0.0,)))
+    ad.set_ylabel("estimate - true [g]" if true is not None else "estimate - median [g]")
+    ad.set_xlabel("time [s]")
+    ad.set_xlim(0.0, float(r.t[-1]))
+    for a in (ax, ad):
+        a.grid(alpha=0.3)
+        _plain_ticks(a)
+    return fig
 
 
 def fig_mass_estimate(r: Results, out: Path) -> Path:
-    """The load-mass estimate against the true and the nominal mass."""
-    fig, ax = plt.subplots(figsize=(8, 3.2))
-    ax.plot(r.t, r[MASS_ESTIMATE], lw=1.2, label="estimate")
-    for key, style, label in (("true_mass_kg", "k:", "true (plant)"), ("nominal_mass_kg", "r--", "nominal")):
-        if key in r.meta:
-            ax.axhline(float(r.meta[key]), color=style[0], ls=style[1:], lw=1, label=f"{label} {r.meta[key]:g} kg")
-    ax.set_xscale("symlog", linthresh=0.1)
-    ax.set_xlim(0.0, float(r.t[-1]))
-    ax.set_xlabel("time [s] (linear below 0.1 s)")
-    ax.set_ylabel("load mass [kg]")
-    ax.set_title("load-mass estimate used by the force distribution")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    return _save(fig, out / "mass_estimate.png")
+    """``mass_estimate.png``; see :func:`mass_estimate_figure`."""
+    return _save(mass_estimate_figure(r), out / "mass_estimate.png")
 
 
 def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
@@ -184,38 +400,64 @@ def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
     return np.vstack([base, base + np.cumsum(steps, axis=0)])
 
 
-def animate(r: Results, out: Path, frames: int = 80) -> Path:
-    """GIF of the arms and the object."""
+def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, animation.FuncAnimation]:
+    """The arms and the object over the run: arms labelled at their bases, axes cropped to what moves."""
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
     idx = np.linspace(0, len(r.t) - 1, min(frames, len(r.t))).astype(int)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    pts = [_arm_points(r, j, 0) for j in range(1, n_arms + 1)]
-    allpts = np.vstack(pts + [np.c_[r["plant.object.x"], r["plant.object.z"]]])
-    lo, hi = allpts.min(axis=0) - 0.08, allpts.max(axis=0) + 0.08
+    pts = [_arm_points(r, j, k) for j in range(1, n_arms + 1) for k in idx]
+    obj = np.c_[r["plant.object.x"], r["plant.object.z"]]
+    half = 0.5 * length * np.c_[np.cos(r["plant.object.phi"]), np.sin(r["plant.object.phi"])]
+    allpts = np.vstack([*pts, obj + half, obj - half,
+                        np.c_[r["trajectory.object.x_d"], r["trajectory.object.z_d"]]])
+    margin = 0.03
+    lo, hi = allpts.min(axis=0) - margin, allpts.max(axis=0) + margin
+    lo[1] -= 0.03  # room for the base labels
+    # the axes box has the data's aspect ratio, the figure fits around it: no white space to crop
+    ax_w = 5.0
+    ax_h = ax_w * (hi[1] - lo[1]) / (hi[0] - lo[0])
+    left, bottom, top, right = 0.75, 0.55, 0.6, 0.15
+    fig_w, fig_h = ax_w + left + right, ax_h + bottom + top
+    fig = plt.figure(figsize=(fig_w, fig_h))
+    ax = fig.add_axes((left / fig_w, bottom / fig_h, ax_w / fig_w, ax_h / fig_h))
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.plot(r["trajectory.object.x_d"], r["trajectory.object.z_d"], "k:", lw=0.8)
-    arms = [ax.plot([], [], "o-", ms=3, lw=2)[0] for _ in range(n_arms)]
-    obj, = ax.plot([], [], "-", color="k", lw=5, solid_capstyle="butt")
-    title = ax.set_title("")
+    ax.plot(r["trajectory.object.x_d"], r["trajectory.object.z_d"], "k:", lw=0.8, label="desired object path")
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
+    arms = []
+    for j in range(1, n_arms + 1):
+        color = colors[(j - 1) % 4]
+        base = _arm_points(r, j, 0)[0]
+        arms.append(ax.plot([], [], "o-", ms=3, lw=2, color=color, label=f"arm {j}")[0])
+        ax.plot(base[0], base[1], "s", ms=9, color="0.2", zorder=5, gid=f"base{j}")
+        ax.annotate(f"arm {j} base", base, xytext=(0, -11), textcoords="offset points", ha="center", va="top",
+                    fontsize=8, color=color, zorder=6, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
+    body, = ax.plot([], [], "-", color="k", lw=5, solid_capstyle="butt", label="object")
+    fig.legend(fontsize=7, loc="upper center", ncol=n_arms + 2, bbox_to_anchor=(0.5, 1.0), frameon=False)
+    title = ax.set_title("", fontsize=10)
 
-    def draw(f: int):
+    def draw(f: int) -> list[Any]:
         k = idx[f]
         for j, line in enumerate(arms, start=1):
             p = _arm_points(r, j, k)
             line.set_data(p[:, 0], p[:, 1])
         cx, cz, phi = r["plant.object.x"][k], r["plant.object.z"][k], r["plant.object.phi"][k]
         d = 0.5 * length * np.array([np.cos(phi), np.sin(phi)])
-        obj.set_data([cx - d[0], cx + d[0]], [cz - d[1], cz + d[1]])
+        body.set_data([cx - d[0], cx + d[0]], [cz - d[1], cz + d[1]])
         title.set_text(f"t = {r.t[k]:.2f} s")
-        return [*arms, obj, title]
+        return [*arms, body, title]
 
-    anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
+    draw(0)
+    return fig, animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
+
+
+def animate(r: Results, out: Path, frames: int = 80) -> Path:
+    """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`."""
+    fig, anim = animation_figure(r, frames)
     path = out / "animation.gif"
     tmp = path.with_name(".animation.tmp.gif")
     anim.save(tmp, writer=animation.PillowWriter(fps=12))
@@ -231,19 +473,23 @@ def render_all(directory: Path, with_animation: bool = True) -> list[Path]:
     out = directory / "figures"
     paths: list[Path] = []
     controller = main.meta.get("controller", "dsmc")
-    if main.has(f"controller.arm{_element(main.meta)[0]}.k[{_element(main.meta)[1]}]"):
+    j, i = _element(main.meta)
+    if main.has(f"controller.arm{j}.k[{i}]"):
         paths.append(fig_gain(main, out))
     paths.append(fig_errors(main, out))
     baseline_dir = directory / "conventional"
+    base = None
+    if controller != "conventional" and (baseline_dir / "results.csv").exists():
+        base = Results(baseline_dir)
+        base.meta = {**main.meta, **base.meta}
     if controller == "conventional":
         paths.append(fig_phase(main, out, "conventional controller", "fig10_phase_conventional.png", 10))
     else:
-        paths.append(fig_phase(main, out, "DSMC", "fig11_phase_dsmc.png", 11))
-        if (baseline_dir / "results.csv").exists():
-            base = Results(baseline_dir)
-            base.meta = {**main.meta, **base.meta}
-            paths.append(fig_phase(base, out, "conventional controller", "fig10_phase_conventional.png", 10))
-    paths.append(fig_object_path(main, out))
+        limits = phase_limits(main, base) if base is not None else None
+        paths.append(fig_phase(main, out, "DSMC", "fig11_phase_dsmc.png", 11, limits))
+        if base is not None:
+            paths.append(fig_phase(base, out, "conventional controller", "fig10_phase_conventional.png", 10, limits))
+    paths.append(fig_object_path(main, out, base))
     paths.append(fig_forces(main, out))
     if main.has(MASS_ESTIMATE):
         paths.append(fig_mass_estimate(main, out))
