@@ -8,9 +8,11 @@ look of the report changes here without touching the analysis.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import io
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,6 +28,13 @@ __all__ = ["render_figures", "render_html"]
 _LEVEL_STYLE = {"k_conv": ("tab:blue", "o"), "v1": ("tab:green", "s"), "v2": ("tab:red", "^"),
                 "least_k": ("tab:purple", "D")}
 _CASE_STYLE = {"conventional": "-", "dsmc_lower": "--", "dsmc_upper": ":"}
+#: Marker keywords per gain level: k_conv hollow and larger than v1, so it rings v1 when both gains are equal.
+_LEVEL_MARK: dict[str, dict[str, Any]] = {
+    "k_conv": {"marker": "o", "mfc": "none", "ms": 11, "mew": 1.6},
+    "v1": {"marker": "s", "ms": 5},
+    "v2": {"marker": "^", "ms": 7},
+    "least_k": {"marker": "D", "ms": 6},
+}
 
 
 def _pyplot() -> Any:
@@ -46,11 +55,28 @@ def _png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
-def _fig_condition20(a: Analysis) -> bytes:
+def _same_gain_note(a: Analysis) -> str:
+    """' (k_conv = v1: the ring around the square)' when the two gains are equal everywhere."""
+    return " (k_conv = v1: ring around the square)" if np.allclose(a.gains.k_conv, a.gains.v1) else ""
+
+
+def _complex_ylim(ax: Any, *values: np.ndarray) -> None:
+    """Im range from the data; all real: a narrow band around the axis, said in the plot."""
+    im = np.concatenate([np.abs(np.asarray(v, dtype=complex).imag).ravel() for v in values])
+    re = np.concatenate([np.abs(np.asarray(v, dtype=complex).real).ravel() for v in values])
+    top = float(im.max()) if im.size else 0.0
+    if top <= 1e-9 * max(float(re.max()) if re.size else 1.0, 1.0):
+        ax.set_ylim(-1.0, 1.0)
+        ax.text(0.01, 0.04, "all real (Im = 0)", transform=ax.transAxes, fontsize=8, color="0.35")
+    else:
+        ax.set_ylim(-1.15 * top, 1.15 * top)
+
+
+def _fig_condition20(a: Analysis) -> Any:
     plt = _pyplot()
     ga = a.gains_analysis
     n_arms, n_seg = a.gains.n_arms, a.gains.n_segments
-    fig, axes = plt.subplots(1, n_arms, figsize=(4.6 * n_arms, 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, n_arms, figsize=(5.2 * n_arms, 3.6), squeeze=False, layout="constrained")
     width = 0.26
     for j, ax in enumerate(axes[0]):
         x = np.arange(1, n_seg + 1)
@@ -69,21 +95,23 @@ def _fig_condition20(a: Analysis) -> bytes:
         ax.set_ylabel(r"$k_i - m_i\sigma_i + c_i$ [N m s/rad]")
         ax.set_xticks(x)
         ax.grid(alpha=0.3, axis="y")
-    axes[0][0].legend(fontsize=7)
+    fig.legend(*axes[0][0].get_legend_handles_labels(), loc="outside lower center", ncol=3, fontsize=8)
     fig.suptitle("Condition (20): eigenvalues of K - M sigma + C (hatched: <= 0, fails)", fontsize=10)
-    return _png(fig)
+    return fig
 
 
-def _fig_condition23(a: Analysis) -> bytes:
+def _fig_condition23(a: Analysis) -> Any:
     plt = _pyplot()
     ga = a.gains_analysis
     n_arms, n_seg = a.gains.n_arms, a.gains.n_segments
-    fig, axes = plt.subplots(1, n_arms, figsize=(4.6 * n_arms, 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, n_arms, figsize=(5.2 * n_arms, 3.6), squeeze=False, layout="constrained")
+    note = _same_gain_note(a)
     for j, ax in enumerate(axes[0]):
         x = np.arange(1, n_seg + 1)
         for lvl in ("k_conv", "v1", "v2"):
-            color, marker = _LEVEL_STYLE[lvl]
-            ax.plot(x, ga.margin_23(lvl)[j], marker=marker, color=color, lw=1, label=f"k = {lvl}")
+            color = _LEVEL_STYLE[lvl][0]
+            ax.plot(x, ga.margin_23(lvl)[j], color=color, lw=1, **_LEVEL_MARK[lvl],
+                    label=f"k = {lvl}" + (note if lvl == "k_conv" else ""))
         ax.axhline(0, color="black", lw=0.8)
         ax.set_yscale("symlog", linthresh=1e-2)
         ax.set_xlabel("element i")
@@ -91,19 +119,23 @@ def _fig_condition23(a: Analysis) -> bytes:
         ax.set_xticks(x)
         ax.set_title(f"arm {j + 1}", fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    fig.legend(*axes[0][0].get_legend_handles_labels(), loc="outside lower center", ncol=3, fontsize=8)
     fig.suptitle(r"Condition (23): $(c+k)^2 - 4m(\sigma(-m\sigma+c+k)+h)$ (>= 0 holds; counted at v2)", fontsize=10)
-    return _png(fig)
+    return fig
 
 
-def _fig_poles(a: Analysis) -> bytes:
+def _fig_poles(a: Analysis) -> Any:
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    fig, ax = plt.subplots(figsize=(8, 3.8), layout="constrained")
+    note = _same_gain_note(a)
+    every = []
     for lvl in ("k_conv", "v1", "v2", "least_k"):
-        color, marker = _LEVEL_STYLE[lvl]
+        color = _LEVEL_STYLE[lvl][0]
         poles = np.concatenate([el.levels[lvl].poles for arm in a.gains_analysis.arms for el in arm.elements])
-        ax.scatter(poles.real, poles.imag, color=color, marker=marker, s=28, alpha=0.7,
-                   label=f"k = {LEVEL_LABELS[lvl]}", zorder=3)
+        every.append(poles)
+        ax.plot(poles.real, poles.imag, ls="none", color=color, alpha=0.8, zorder=3, **_LEVEL_MARK[lvl],
+                label=f"k = {LEVEL_LABELS[lvl]}" + (note if lvl == "k_conv" else ""))
+    _complex_ylim(ax, *every)
     ax.axvline(0, color="black", lw=0.8)
     ax.set_xscale("symlog", linthresh=1.0)
     ax.set_xlabel("Re [1/s] (symlog)")
@@ -111,7 +143,7 @@ def _fig_poles(a: Analysis) -> bytes:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     ax.set_title("Switching-line dynamics (A2.2): poles of every element (control.damp)", fontsize=10)
-    return _png(fig)
+    return fig
 
 
 def _unique_elements(a: Analysis) -> list[tuple[tuple[float, ...], list[tuple[int, int]]]]:
@@ -132,7 +164,7 @@ def _which(members: list[tuple[int, int]], total: int) -> str:
     return f"elements {text}{' ...' if len(members) > 6 else ''}"
 
 
-def _fig_root_locus(a: Analysis) -> bytes:
+def _fig_root_locus(a: Analysis) -> Any:
     plt = _pyplot()
     from controllers.stability import root_locus
 
@@ -155,9 +187,8 @@ def _fig_root_locus(a: Analysis) -> bytes:
             ax.plot(ol.real, ol.imag, "kx", ms=8, label="open-loop poles (k = 0)")
             ax.plot([-el.sigma], [0], "ko", mfc="none", ms=8, label=r"zero $-\sigma$")
             for name, lv in levels.items():
-                color, marker = _LEVEL_STYLE[name]
-                ax.plot(lv.poles.real, lv.poles.imag, marker, color=color, ms=7, ls="none",
-                        label=f"{LEVEL_LABELS[name]} = {lv.k:.4g}")
+                ax.plot(lv.poles.real, lv.poles.imag, color=_LEVEL_STYLE[name][0], ls="none", zorder=4,
+                        **_LEVEL_MARK[name], label=f"{LEVEL_LABELS[name]} = {lv.k:.4g}")
             ax.axvline(0, color="black", lw=0.8)
             ax.grid(alpha=0.3)
             ax.set_xlabel("Re [1/s]")
@@ -169,13 +200,13 @@ def _fig_root_locus(a: Analysis) -> bytes:
             else:
                 ax.set_title(f"root locus over k, {_which(members, total)} (m={el.m:g}, c={el.c:g}, "
                              f"sigma={el.sigma:g}, h={el.h:.4g})", fontsize=9)
-        axes[row][0].legend(fontsize=7, loc="best")
+        axes[row][0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle("Root locus of A2.2 over k: 1 + k (s + sigma) / (m s^2 + c s + c sigma - m sigma^2 + h) = 0",
                  fontsize=10)
-    return _png(fig)
+    return fig
 
 
-def _fig_phase(a: Analysis) -> bytes:
+def _fig_phase(a: Analysis) -> Any:
     plt = _pyplot()
     import control as ct
 
@@ -196,7 +227,9 @@ def _fig_phase(a: Analysis) -> bytes:
                               name="fuzzy_dsmc"),
          "fuzzy DSMC: Table 1 torque + Table 2 gain (nonlinear)"),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    from matplotlib.ticker import MaxNLocator
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.0), layout="constrained")
     xs = np.linspace(-e_span, e_span, 3)
     p_line = float(g.p[r])
     for ax, (system, title) in zip(axes, systems, strict=True):
@@ -216,11 +249,12 @@ def _fig_phase(a: Analysis) -> bytes:
         ax.set_ylim(-de_span, de_span)
         ax.set_xlabel(f"$e_{i}^{j}$ [rad]")
         ax.set_ylabel(rf"$\dot e_{i}^{j}$ [rad/s]")
+        ax.xaxis.set_major_locator(MaxNLocator(5))
         ax.title.set_fontsize(9)
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle(f"Phase portraits of (e, de) for element {i} of arm {j} on the fuzzy universe "
                  f"|e| <= 1/G_e, |de| <= 1/G_de (control.phase_plane_plot)", fontsize=10)
-    return _png(fig)
+    return fig
 
 
 def _mu_colors(a: Analysis) -> dict[float, str]:
@@ -230,10 +264,10 @@ def _mu_colors(a: Analysis) -> dict[float, str]:
     return {mu: palette[k % len(palette)] for k, mu in enumerate(mus)}
 
 
-def _fig_closed_loop_real(a: Analysis) -> bytes:
+def _fig_closed_loop_real(a: Analysis) -> Any:
     plt = _pyplot()
     colors = _mu_colors(a)
-    fig, ax = plt.subplots(figsize=(9, 4.2))
+    fig, ax = plt.subplots(figsize=(11.5, 4.2), layout="constrained")
     for c in a.cases:
         ax.plot(c.sweep.times, c.sweep.max_real_motion, _CASE_STYLE[c.case], marker=".", color=colors[c.mu],
                 lw=1.4, label=f"{CASE_LABELS[c.case]}, mu = {c.mu:g}")
@@ -241,37 +275,75 @@ def _fig_closed_loop_real(a: Analysis) -> bytes:
     ax.set_xlabel("time along the desired trajectory t [s] (one cycle)")
     ax.set_ylabel("max Re of the motion eigenvalues [1/s]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the plot: it covers no curve
     ax.set_title("Closed-loop linearization at x_d(t): least stable motion mode over one cycle "
                  "(> 0: unstable)", fontsize=10)
-    return _png(fig)
+    return fig
 
 
-def _fig_closed_loop_plane(a: Analysis) -> bytes:
+#: Motion eigenvalues per linearization point shown in the zoom of the complex-plane figure (the least stable).
+_ZOOM_MODES = 4
+
+
+def _fig_closed_loop_plane(a: Analysis) -> Any:
     plt = _pyplot()
     colors = _mu_colors(a)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), sharey=False)
-    for ax, case in zip(axes, ("conventional", "dsmc_lower", "dsmc_upper"), strict=True):
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8.2), layout="constrained")
+    for col, case in enumerate(("conventional", "dsmc_lower", "dsmc_upper")):
+        ax, az = axes[0][col], axes[1][col]
+        shown, zoomed = [], []
         for c in (c for c in a.cases if c.case == case):
             motion = np.concatenate([pt.motion_eigenvalues for pt in c.sweep.points])
             cons = np.concatenate([pt.constraint_eigenvalues for pt in c.sweep.points])
+            least = np.concatenate([np.asarray(pt.motion_eigenvalues)[np.argsort(-np.asarray(
+                pt.motion_eigenvalues).real)[:_ZOOM_MODES]] for pt in c.sweep.points])
+            shown += [motion, cons]
+            zoomed.append(least)
             ax.scatter(motion.real, motion.imag, s=9, color=colors[c.mu], alpha=0.6, label=f"motion, mu = {c.mu:g}")
             ax.scatter(cons.real, cons.imag, s=16, marker="x", color="0.5", alpha=0.5,
                        label="constraint (Baumgarte)" if c.mu == min(colors) else None)
+            az.scatter(least.real, least.imag, s=12, color=colors[c.mu], alpha=0.7, label=f"mu = {c.mu:g}")
         ax.axvline(0, color="black", lw=0.9)
         ax.axvline(-a.alpha, color="0.5", lw=0.8, ls=":")
         ax.set_xscale("symlog", linthresh=1.0)
         ax.set_xlabel("Re [1/s] (symlog)")
         ax.set_ylabel("Im [1/s]")
+        if shown:
+            _complex_ylim(ax, *shown)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="upper left")
         ax.set_title(CASE_LABELS[case], fontsize=9)
+        if zoomed:
+            z = np.concatenate(zoomed)
+            lo, hi = float(z.real.min()), float(max(z.real.max(), 0.0))
+            pad = 0.08 * max(hi - lo, 1e-3)
+            az.set_xlim(lo - pad, hi + pad)
+            _complex_ylim(az, z)
+        az.axvline(0, color="black", lw=0.9)
+        az.set_xlabel("Re [1/s]")
+        az.set_ylabel("Im [1/s]")
+        az.grid(alpha=0.3)
+        az.legend(fontsize=7, loc="upper left")
+        az.set_title(f"zoom: the {_ZOOM_MODES} least stable motion modes at each point", fontsize=9)
     fig.suptitle(f"Closed-loop eigenvalues at {len(a.cases[0].sweep.points) if a.cases else 0} points of one "
                  f"cycle; dotted: -alpha = {-a.alpha:g} 1/s", fontsize=10)
-    return _png(fig)
+    return fig
 
 
-def _fig_lyapunov(a: Analysis) -> bytes:
+def _symlog_ticks(ax: Any, values: np.ndarray, linthresh: float) -> None:
+    """At most ~5 decades labelled per sign on a symlog y-axis: every decade crowds the labels together."""
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    finite = np.abs(values[np.isfinite(values)])
+    top = float(finite.max()) if finite.size else 1.0
+    lo_dec, hi_dec = math.floor(math.log10(linthresh)), math.ceil(math.log10(max(top, linthresh)))
+    step = max(1, math.ceil((hi_dec - lo_dec + 1) / 5))
+    decades = [10.0 ** k for k in range(hi_dec, lo_dec - 1, -step)]
+    ax.yaxis.set_major_locator(FixedLocator(sorted([-d for d in decades] + [0.0] + decades)))
+    ax.yaxis.set_minor_locator(NullLocator())
+
+
+def _fig_lyapunov(a: Analysis) -> Any:
     plt = _pyplot()
     runs = a.lyapunov
     fig, axes = plt.subplots(len(runs), 2, figsize=(12, 3.8 * len(runs)), squeeze=False, layout="constrained")
@@ -296,28 +368,36 @@ def _fig_lyapunov(a: Analysis) -> bytes:
         ax_d.axhline(0, color="black", lw=0.8)
         scale = float(np.percentile(np.abs(res.dV_numeric[1:]), 50))
         ax_d.set_yscale("symlog", linthresh=max(scale, 1e-12))
+        _symlog_ticks(ax_d, np.concatenate([res.dV_numeric[sl], res.dV_left[sl], res.bound_paper[sl]]),
+                      max(scale, 1e-12))
         ax_d.set_title(f"{run['controller']}, arm 1: dV/dt (symlog)", fontsize=9)
         ax_d.set_xlabel("t [s]")
         ax_d.grid(alpha=0.3)
         ax_d.legend(fontsize=7)
     fig.suptitle("Lyapunov function along the recorded run", fontsize=10)
-    return _png(fig)
+    return fig
+
+
+def figure_makers(a: Analysis) -> dict[str, tuple[str, Callable[[Analysis], Any]]]:
+    """The report's figures of ``a``: key -> (caption, function returning a matplotlib Figure)."""
+    makers: dict[str, tuple[str, Callable[[Analysis], Any]]] = {
+        "condition20": ("Condition (20) per element and gain level", _fig_condition20),
+        "condition23": ("Condition (23) per element and gain level", _fig_condition23),
+        "poles": ("A2.2 poles", _fig_poles),
+        "root_locus": ("Root locus over k", _fig_root_locus),
+        "phase": ("Phase portraits", _fig_phase),
+    }
+    if a.cases:
+        makers["closed_loop_real"] = ("Closed-loop: least stable motion mode over a cycle", _fig_closed_loop_real)
+        makers["closed_loop_plane"] = ("Closed-loop eigenvalues in the complex plane", _fig_closed_loop_plane)
+    if a.lyapunov:
+        makers["lyapunov"] = ("Lyapunov function along the run", _fig_lyapunov)
+    return makers
 
 
 def render_figures(a: Analysis) -> dict[str, tuple[str, bytes]]:
-    figs: dict[str, tuple[str, bytes]] = {
-        "condition20": ("Condition (20) per element and gain level", _fig_condition20(a)),
-        "condition23": ("Condition (23) per element and gain level", _fig_condition23(a)),
-        "poles": ("A2.2 poles", _fig_poles(a)),
-        "root_locus": ("Root locus over k", _fig_root_locus(a)),
-        "phase": ("Phase portraits", _fig_phase(a)),
-    }
-    if a.cases:
-        figs["closed_loop_real"] = ("Closed-loop: least stable motion mode over a cycle", _fig_closed_loop_real(a))
-        figs["closed_loop_plane"] = ("Closed-loop eigenvalues in the complex plane", _fig_closed_loop_plane(a))
-    if a.lyapunov:
-        figs["lyapunov"] = ("Lyapunov function along the run", _fig_lyapunov(a))
-    return figs
+    """The report's figures as PNG: key -> (caption, bytes)."""
+    return {key: (caption, _png(make(a))) for key, (caption, make) in figure_makers(a).items()}
 
 
 # ---------------------------------------------------------------------------
@@ -334,6 +414,8 @@ th { background: #f0f0f0; } td.l, th.l { text-align: left; }
 .info { background: #eef; color: #334; } .na { color: #888; }
 .banner { padding: 0.8em 1em; border-radius: 6px; font-size: 1.15em; margin: 0.8em 0; }
 .banner.pass { border: 2px solid #2a8a2a; } .banner.fail { border: 2px solid #b00000; }
+.banner.warn { background: #fff1d6; color: #6b4500; border: 2px solid #d08a00; }
+.banner .strict { font-size: 0.8em; margin-top: 0.4em; color: #333; }
 .note { background: #fffbe6; border-left: 4px solid #e0c000; padding: 0.5em 0.8em; margin: 0.6em 0; }
 figure { margin: 1em 0; } figcaption { font-size: 0.85em; color: #555; }
 img { max-width: 100%; border: 1px solid #ddd; }
@@ -390,30 +472,55 @@ def _figure(a: Analysis, key: str) -> str:
             f"<figcaption>{_e(caption)}</figcaption></figure>")
 
 
+def _ranges(numbers: list[int]) -> str:
+    """[1, 2, 3, 5] -> '1-3, 5'."""
+    out, start, prev = [], None, None
+    for n in [*sorted(numbers), None]:
+        if start is not None and (n is None or n != prev + 1):
+            out.append(str(start) if start == prev else f"{start}-{prev}")
+            start = None
+        if n is not None and start is None:
+            start = n
+        prev = n
+    return ", ".join(out)
+
+
+def _members_text(members: list[tuple[int, int]], total: int) -> str:
+    by_arm: dict[int, list[int]] = {}
+    for j, i in members:
+        by_arm.setdefault(j, []).append(i)
+    text = "; ".join(f"arm {j}: {_ranges(els)}" for j, els in sorted(by_arm.items()))
+    return f"all {total} ({text})" if len(members) == total else f"{len(members)} ({text})"
+
+
 def _summary_table(a: Analysis) -> str:
     run = a.controllers_run
     rows = []
-    head = ("<tr><th>arm</th><th>el.</th><th>m</th><th>c</th><th>&sigma;</th><th>h</th>"
-            "<th>(20) k_conv</th><th>(20) v1</th><th>(20) v2</th><th>(23) v2</th><th>(23) k_conv</th>"
-            "<th class='l'>poles at v2 [1/s]</th><th>least k (23)</th><th>p at least k</th><th>p at v2</th>"
-            "<th>scenario p</th><th>element</th></tr>")
-    for arm in a.gains_analysis.arms:
-        for i, el in enumerate(arm.elements, start=1):
-            lv = el.levels
-            ok = ((lv["k_conv"].holds_20 or "conventional" not in run)
-                  and ((lv["v1"].holds_20 and lv["v2"].holds_20 and lv["v2"].holds_23) or "dsmc" not in run))
-            verdict = '<td class="pass">PASS</td>' if ok else '<td class="fail">FAIL</td>'
-            rows.append(
-                f"<tr><td>{arm.arm}</td><td>{i}</td><td>{_num(el.m)}</td><td>{_num(el.c)}</td><td>{_num(el.sigma)}</td>"
-                f"<td>{_num(el.h)}</td>"
-                + _cell(lv["k_conv"].margin_20, lv["k_conv"].holds_20, "conventional" in run)
-                + _cell(lv["v1"].margin_20, lv["v1"].holds_20, "dsmc" in run)
-                + _cell(lv["v2"].margin_20, lv["v2"].holds_20, "dsmc" in run)
-                + _cell(lv["v2"].margin_23, lv["v2"].holds_23, "dsmc" in run)
-                + _cell(lv["k_conv"].margin_23, lv["k_conv"].holds_23, False)
-                + f"<td class='l'>{_poles_text(lv['v2'].poles)}</td><td>{_num(el.least_k)}</td>"
-                f"<td>{_num(lv['least_k'].p)}</td><td>{_num(lv['v2'].p)}</td><td>{_num(el.p_scenario)}</td>"
-                f"{verdict}</tr>")
+    total = a.gains.n_arms * a.gains.n_segments
+    head = ("<tr><th class='l'>elements (identical parameters)</th><th>m<br>[kg m&sup2;]</th>"
+            "<th>c<br>[N m s/rad]</th><th>&sigma;<br>[1/s]</th><th>h<br>[N m/rad]</th>"
+            "<th>(20) k_conv<br>[N m s/rad]</th><th>(20) v1<br>[N m s/rad]</th><th>(20) v2<br>[N m s/rad]</th>"
+            "<th>(23) v2<br>[(N m s/rad)&sup2;]</th><th>(23) k_conv<br>[(N m s/rad)&sup2;]</th>"
+            "<th class='l'>poles at v2<br>[1/s]</th><th>least k (23)<br>[N m s/rad]</th><th>p at least k<br>[1/s]</th>"
+            "<th>p at v2<br>[1/s]</th><th>scenario p<br>[1/s]</th><th>verdict</th></tr>")
+    for _key, members in _unique_elements(a):
+        j, i = members[0]
+        el = a.gains_analysis.arms[j - 1].elements[i - 1]
+        lv = el.levels
+        ok = ((lv["k_conv"].holds_20 or "conventional" not in run)
+              and ((lv["v1"].holds_20 and lv["v2"].holds_20 and lv["v2"].holds_23) or "dsmc" not in run))
+        verdict = '<td class="pass">PASS</td>' if ok else '<td class="fail">FAIL</td>'
+        rows.append(
+            f"<tr><td class='l'>{_e(_members_text(members, total))}</td><td>{_num(el.m)}</td><td>{_num(el.c)}</td>"
+            f"<td>{_num(el.sigma)}</td><td>{_num(el.h)}</td>"
+            + _cell(lv["k_conv"].margin_20, lv["k_conv"].holds_20, "conventional" in run)
+            + _cell(lv["v1"].margin_20, lv["v1"].holds_20, "dsmc" in run)
+            + _cell(lv["v2"].margin_20, lv["v2"].holds_20, "dsmc" in run)
+            + _cell(lv["v2"].margin_23, lv["v2"].holds_23, "dsmc" in run)
+            + _cell(lv["k_conv"].margin_23, lv["k_conv"].holds_23, False)
+            + f"<td class='l'>{_poles_text(lv['v2'].poles)}</td><td>{_num(el.least_k)}</td>"
+            f"<td>{_num(lv['least_k'].p)}</td><td>{_num(lv['v2'].p)}</td><td>{_num(el.p_scenario)}</td>"
+            f"{verdict}</tr>")
     return f"<table>{head}{''.join(rows)}</table>"
 
 
@@ -621,6 +728,70 @@ def _lyapunov_section(a: Analysis) -> str:
         f"<th>(21) holds</th></tr>{''.join(rows)}</table>" + _figure(a, "lyapunov"))
 
 
+def _unstable_text(cases: list[Any], a: Analysis) -> str:
+    """'the conventional baseline (max Re +1.76 1/s at mu = 1; +3.34 1/s at mu = 0.5)' and the DSMC cases."""
+    parts = []
+    for case in ("conventional", "dsmc_lower", "dsmc_upper"):
+        found = [c for c in cases if c.case == case]
+        if not found:
+            continue
+        if case == "conventional":
+            name = "the conventional baseline" if "dsmc" in a.controllers_run else "the conventional controller"
+        else:
+            name = "the DSMC (" + CASE_LABELS[case].split(", ", 1)[1] + ")"
+        values = "; ".join(f"{float(np.max(c.sweep.max_real_motion)):+.3g} 1/s at mu = {c.mu:g}" for c in found)
+        parts.append(f"{name} (max Re {values})")
+    return " and ".join(parts)
+
+
+def _verdict(a: Analysis) -> tuple[str, str]:
+    """The verdict box, and its kind: 'pass', 'warn' (the paper's conditions hold, the closed loop does not) or
+    'fail' (a counted condition fails: exit status 1)."""
+    from cosim.analyze import _condition_list
+
+    counted = [c for c in a.conditions if c["counted"]]
+    paper = [c for c in counted if c["condition"] in ("(20)", "(23)")]
+    paper_ok = all(c["holds"] for c in paper)
+    unstable = [c for c in a.cases if not c.sweep.stable]
+    strict_failures = [c for c in _condition_list(dataclasses.replace(a, strict=True))
+                       if c["counted"] and not c["holds"]]
+    conditions = (f"the paper's conditions (20) and (23) hold ({len(paper)} counted)" if paper_ok else
+                  f"{sum(not c['holds'] for c in paper)} of the paper's {len(paper)} counted conditions (20), (23) "
+                  "FAIL")
+    if unstable:
+        closed = "the closed-loop linearization finds " + _unstable_text(unstable, a) + " UNSTABLE"
+    elif a.cases:
+        closed = "the closed-loop linearization finds every case stable"
+    else:
+        closed = "no closed-loop case could be linearized"
+    kind = "fail" if not a.all_conditions_hold else ("warn" if unstable else "pass")
+    status = 0 if a.all_conditions_hold else 1
+    scenario_mu = next((c.mu for c in a.cases if c.scenario_mu), None)
+    if a.strict:
+        strict = (f"<b>--strict</b> is on: the exit status (here {status}) also counts the A2.2 poles and "
+                  f"the closed-loop linearization at the scenario's mu ({_num(scenario_mu)}).")
+    else:
+        would = ("with it this scenario would fail (exit status 1: " + ", ".join(sorted({
+            f"{c['condition']} {c['level']}" for c in strict_failures})) + ")") if strict_failures else (
+            "with it this scenario would still pass")
+        strict = ("Exit status " + str(status) + ": by default only the paper's conditions count. "
+                  "<code>tentacle-cosim analyze --strict</code> also counts the A2.2 poles and the closed-loop "
+                  f"linearization at the scenario's friction coefficient; {would}.")
+    word = {"pass": "PASS", "warn": "CONDITIONS HOLD, CLOSED LOOP UNSTABLE", "fail": "CONDITION FAILS"}[kind]
+    items = ""
+    if kind == "fail":
+        failed = a.failed
+        items = "<ul>" + "".join(
+            f"<li>{_e(c['condition'])} {_e(c['controller'])} at {_e(c['level'])}, arm {c['arm'] or '-'}"
+            f"{'' if c['element'] is None else ', element ' + str(c['element'])}: margin {_num(c['margin'])} "
+            f"&mdash; {_e(c['text'])}</li>" for c in failed[:30]) + (
+            f"<li>... {len(failed) - 30} more</li>" if len(failed) > 30 else "") + "</ul>"
+    link = " (see <a href='#cl'>the closed-loop section</a>)" if unstable else ""
+    html_text = (f"<div class='banner {kind}' data-verdict='{kind}'><b>{word}:</b> {conditions}; {closed}"
+                 f"{link}.{items}<div class='strict'>{strict}</div></div>")
+    return html_text, kind
+
+
 def render_html(a: Analysis) -> str:
     """The self-contained ``report.html``.
 
@@ -641,27 +812,7 @@ def render_html(a: Analysis) -> str:
         The HTML document.
     """
     ok = a.all_conditions_hold
-    failed = a.failed
-    if ok:
-        banner = ("<div class='banner pass'><b>ALL CONDITIONS HOLD</b> &mdash; all "
-                  f"{sum(c['counted'] for c in a.conditions)} counted conditions hold "
-                  "(see the summary for their margins).</div>")
-    else:
-        items = "".join(
-            f"<li>{_e(c['condition'])} {_e(c['controller'])} at {_e(c['level'])}, arm {c['arm'] or '-'}"
-            f"{'' if c['element'] is None else ', element ' + str(c['element'])}: margin {_num(c['margin'])} "
-            f"&mdash; {_e(c['text'])}</li>" for c in failed[:30])
-        more = f"<li>... {len(failed) - 30} more</li>" if len(failed) > 30 else ""
-        banner = (f"<div class='banner fail'><b>CONDITION FAILS</b> &mdash; {len(failed)} counted condition(s) "
-                  f"fail:<ul>{items}{more}</ul></div>")
-    unstable = [c for c in a.cases if not c.sweep.stable]
-    cl_note = ""
-    if unstable:
-        cl_note = ("<div class='note'>Closed-loop linearization: unstable frozen eigenvalues for "
-                   + "; ".join(f"{_e(CASE_LABELS[c.case])}, mu = {_num(c.mu)} (max Re "
-                               f"{_num(float(np.max(c.sweep.max_real_motion)))} 1/s)" for c in unstable)
-                   + (". Counted (--strict)." if a.strict else ". Not counted in the verdict (use --strict).")
-                   + " See <a href='#cl'>the closed-loop section</a>.</div>")
+    verdict, kind = _verdict(a)
     run = ", ".join(sorted(a.controllers_run))
     d = a.scenario.data
     body = (
@@ -669,12 +820,12 @@ def render_html(a: Analysis) -> str:
         f"{d['plant']['arms']} &times; {d['plant']['segments']} {_e(d['plant']['arm_model'])}; controller "
         f"{_e(d['controller']['type'])} (conditions counted for: {_e(run)}). Written by "
         "<code>tentacle-cosim analyze</code>; the numbers are in <code>stability.json</code> beside this file.</p>"
-        + banner + cl_note
+        + verdict
         + "<p>Contents: <a href='#summary'>summary</a> &middot; <a href='#c20'>condition (20)</a> &middot; "
         "<a href='#a22'>switching-line dynamics, condition (23)</a> &middot; <a href='#rl'>root locus</a> &middot; "
         "<a href='#pp'>phase portraits</a> &middot; <a href='#cl'>closed-loop linearization</a> &middot; "
         "<a href='#lyap'>Lyapunov check</a></p>"
-        "<h2 id='summary'>Summary per arm and element</h2>"
+        "<h2 id='summary'>Summary per element (identical elements grouped)</h2>"
         "<p>Margins: (20) <code>k - m sigma + c</code> (&gt; 0 holds), (23) the discriminant (&ge; 0 holds). "
         "Green PASS / red FAIL: counted conditions; blue: shown, not counted (a controller the scenario does not "
         "run, or (23) at a gain where the paper does not require it).</p>"
@@ -690,9 +841,12 @@ def render_html(a: Analysis) -> str:
         "s* = de + p e = 0; orange: two trajectories (control.input_output_response) from the dots.</p>"
         + _figure(a, "phase")
         + _closed_loop_section(a) + _lyapunov_section(a))
-    title = "Stability report: " + ("all conditions hold" if ok else "CONDITION FAILS")
+    title = "Stability report: " + {"pass": "the paper's conditions hold",
+                                    "warn": "the paper's conditions hold; closed loop unstable",
+                                    "fail": "CONDITION FAILS"}[kind]
     return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
             f"<title>{_e(title)}</title><style>{_CSS}</style><script>{_SCRIPT}</script></head>"
-            f"<body data-all-conditions-hold='{'true' if ok else 'false'}'>{body}</body></html>\n")
+            f"<body data-all-conditions-hold='{'true' if ok else 'false'}' data-verdict='{kind}'>"
+            f"{body}</body></html>\n")
 
 
