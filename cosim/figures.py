@@ -182,6 +182,10 @@ def phase_limits(*runs: Results) -> tuple[tuple[float, float], tuple[float, floa
     return (_limits(*(e for e, _ in data), include=(0.0,)), _limits(*(de for _, de in data), include=(0.0,)))
 
 
+#: The zoom of Figs. 10/11 spans at most this many times the spread of the two switching lines.
+ZOOM_SPREAD = 6.0
+
+
 def phase_figure(r: Results, label: str, number: int,
                  limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> plt.Figure:
     """Figs. 10 and 11: the (e, de) trajectory with both switching lines, and a zoom on them.
@@ -218,10 +222,17 @@ def phase_figure(r: Results, label: str, number: int,
     az.plot(zxs, 0.0 * zxs, "k--", lw=1.2, gid="sigma_line_zoom", label=r"$s = 0$")
     az.plot(zxs, (sigma - p) * zxs, "r:", lw=1.6, gid="p_line_zoom", label=r"$s^* = 0$: $s = (\sigma - p) e$")
     az.set_xlim(*zx)
-    az.set_ylim(*_limits(s[late], (sigma - p) * zxs, include=(0.0,)))
+    y_lo, y_hi = _limits(s[late], (sigma - p) * zxs, include=(0.0,))
+    # keep the two lines apart on screen: the range is at most ZOOM_SPREAD times the spread of the lines
+    spread = abs(sigma - p) * float(np.max(np.abs(zxs)))
+    clipped = spread > 0 and (y_hi > ZOOM_SPREAD * spread or y_lo < -ZOOM_SPREAD * spread)
+    if clipped:
+        y_lo, y_hi = max(y_lo, -ZOOM_SPREAD * spread), min(y_hi, ZOOM_SPREAD * spread)
+    az.set_ylim(y_lo, y_hi)
     az.set_xlabel(f"$e_{i}^{j}$ [mrad]")
     az.set_ylabel(rf"$s = \dot e_{i}^{j} + \sigma e_{i}^{j}$ [mrad/s]")
-    az.set_title("zoom after reaching: distance from s = 0", fontsize=10)
+    az.set_title("zoom after reaching: distance from s = 0" + (" (trajectory clipped)" if clipped else ""),
+                 fontsize=10)
     az.grid(alpha=0.3)
     az.legend(fontsize=8, loc="best")
     for a in (ax, az):

@@ -1103,7 +1103,30 @@ def _sweep_title(definition: dict[str, Any], keys: list[str], rows: list[dict[st
 
 
 def plot_sweep(out: str | Path) -> Path:
-    """Render ``sweep.png`` from ``sweep.csv`` and ``sweep.json`` in ``out``.
+    """Render ``sweep.png`` from ``sweep.csv`` and ``sweep.json`` in ``out`` (see :func:`sweep_figure`).
+
+    Parameters
+    ----------
+    out : str or Path
+        A directory written by :func:`run_sweep`.
+
+    Returns
+    -------
+    Path
+        The figure.
+    """
+    import matplotlib.pyplot as plt
+
+    fig = sweep_figure(out)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(Path(out) / FIGURE, buf.getvalue())
+    return Path(out) / FIGURE
+
+
+def sweep_figure(out: str | Path) -> Any:
+    """The figure of ``sweep.png``, from ``sweep.csv`` and ``sweep.json`` in ``out``.
 
     Each metric against the first parameter; one line per combination of the
     other parameters (up to 8, else one scatter); failed and diverged points as
@@ -1122,8 +1145,7 @@ def plot_sweep(out: str | Path) -> Path:
 
     Returns
     -------
-    Path
-        The figure.
+    matplotlib.figure.Figure
     """
     import matplotlib
 
@@ -1214,11 +1236,7 @@ def plot_sweep(out: str | Path) -> Path:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.suptitle(_sweep_title(definition, keys, rows), fontsize=11)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_atomic(out / FIGURE, buf.getvalue())
-    return out / FIGURE
+    return fig
 
 
 # -- the command -----------------------------------------------------------------------------

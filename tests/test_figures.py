@@ -1,0 +1,319 @@
+"""The figures of a run and of a sweep show what they claim (issue 15).
+
+Short real runs (``simulation.stop`` below a second) and a synthetic sweep table; every check
+reads the matplotlib figure itself: axis limits against the data, pixel positions, text bounding
+boxes.
+"""
+
+from __future__ import annotations
+
+import json
+from itertools import combinations
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from cosim import figures  # noqa: E402
+from cosim.metrics import MASS_ESTIMATE  # noqa: E402
+
+
+def _run(tmp_path_factory, scenario: str, stop: float, animation: bool) -> Path:
+    from cosim.run import run_scenario
+    from cosim.scenario import load
+
+    out = tmp_path_factory.mktemp(scenario.replace("-", "_"))
+    scn = load(scenario, {"simulation": {"stop": stop}, "output": {"animation": animation}})
+    summary = run_scenario(scn, out, show_progress=False, figures=True)
+    assert summary["completed"]
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory) -> Path:
+    """The default scenario (object 3 cm off the path, reaching phase), 1 s, with its conventional baseline."""
+    return _run(tmp_path_factory, "paper", 1.0, animation=False)
+
+
+@pytest.fixture(scope="module")
+def table3_run(tmp_path_factory) -> Path:
+    """Starts on the path: the t = 0 error is round-off, the t = 0 rate a spike."""
+    return _run(tmp_path_factory, "paper-table3", 0.6, animation=False)
+
+
+@pytest.fixture(scope="module")
+def estimated_run(tmp_path_factory) -> Path:
+    return _run(tmp_path_factory, "paper-estimated", 0.4, animation=False)
+
+
+def _results(directory: Path) -> tuple[figures.Results, figures.Results]:
+    main = figures.Results(directory)
+    base = figures.Results(directory / "conventional")
+    base.meta = {**main.meta, **base.meta}
+    return main, base
+
+
+# -- text overlap ------------------------------------------------------------------------------
+
+
+def _texts(fig: plt.Figure) -> list[tuple[str, object]]:
+    """The visible, non-empty labels of every axes (ticks, axis labels, titles) and the figure titles."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    found = []
+    for ax in fig.axes:
+        items = [ax.xaxis.label, ax.yaxis.label, ax.title, ax._left_title, ax._right_title,
+                 *ax.get_xticklabels(), *ax.get_yticklabels()]
+        lo_x, hi_x = sorted(ax.get_xlim())
+        lo_y, hi_y = sorted(ax.get_ylim())
+        for t in items:
+            if not t.get_visible() or not t.get_text().strip():
+                continue
+            x, y = t.get_position()
+            if t in ax.get_xticklabels() and not lo_x - 1e-12 * abs(lo_x) <= x <= hi_x + 1e-12 * abs(hi_x):
+                continue  # outside the axis: matplotlib does not draw it
+            if t in ax.get_yticklabels() and not lo_y - 1e-12 * abs(lo_y) <= y <= hi_y + 1e-12 * abs(hi_y):
+                continue
+            found.append((f"{ax.get_title()!r}: {t.get_text()!r}", t.get_window_extent(renderer)))
+    for t in (fig._suptitle,):
+        if t is not None and t.get_text():
+            found.append((f"suptitle {t.get_text()!r}", t.get_window_extent(renderer)))
+    return found
+
+
+def assert_no_overlapping_labels(fig: plt.Figure, shrink: float = 1.0) -> None:
+    """No two labels' bounding boxes intersect (by more than ``shrink`` pixels on each side)."""
+    boxes = _texts(fig)
+    clashes = []
+    for (na, a), (nb, b) in combinations(boxes, 2):
+        if (min(a.x1, b.x1) - max(a.x0, b.x0) > 2 * shrink) and (min(a.y1, b.y1) - max(a.y0, b.y0) > 2 * shrink):
+            clashes.append(f"{na} / {nb}")
+    assert not clashes, "overlapping labels: " + "; ".join(clashes[:5])
+
+
+def _axes_by_title(fig: plt.Figure, start: str) -> plt.Axes:
+    hits = [ax for ax in fig.axes if ax.get_title().startswith(start)]
+    assert len(hits) == 1, [ax.get_title() for ax in fig.axes]
+    return hits[0]
+
+
+def _line(ax: plt.Axes, gid: str):
+    hits = [ln for ln in ax.get_lines() if ln.get_gid() == gid]
+    assert len(hits) == 1, f"no line {gid!r} in {ax.get_title()!r}"
+    return hits[0]
+
+
+# -- the run's figures ---------------------------------------------------------------------------
+
+
+def test_every_figure_of_the_default_run_is_written(paper_run):
+    names = {p.name for p in (paper_run / "figures").iterdir()}
+    assert names == {"fig08_gain_k.png", "fig09_errors.png", "fig10_phase_conventional.png",
+                     "fig11_phase_dsmc.png", "fig12_object_path.png", "forces.png"}
+    gif = figures.animate(figures.Results(paper_run), paper_run, frames=4)
+    assert gif.read_bytes()[:6] == b"GIF89a"
+    for name in names:
+        pixels = plt.imread(paper_run / "figures" / name)
+        assert float(np.std(pixels[..., :3])) > 0.05, name
+    # `tentacle-cosim plot` re-renders from the saved results alone
+    assert len(figures.render_all(paper_run, with_animation=False)) == 6
+
+
+def test_no_figure_of_a_run_has_overlapping_labels(paper_run, estimated_run):
+    main, base = _results(paper_run)
+    limits = figures.phase_limits(main, base)
+    est = figures.Results(estimated_run)
+    for fig in (figures.gain_figure(main), figures.errors_figure(main),
+                figures.phase_figure(main, "DSMC", 11, limits), figures.phase_figure(base, "conventional", 10, limits),
+                figures.object_path_figure(main, base), figures.forces_figure(main),
+                figures.mass_estimate_figure(est)):
+        assert_no_overlapping_labels(fig)
+        plt.close(fig)
+
+
+def test_fig8_shows_the_v1_to_v2_transition_on_its_own_time_axis(paper_run):
+    r = figures.Results(paper_run)
+    switch = r.summary["gain_switch_time_s"]
+    assert switch is not None and 0.0 < switch < 0.1  # the paper scenario's reaching phase at v1
+    fig = figures.gain_figure(r)
+    zoom = _axes_by_title(fig, "start-up")
+    lo, hi = zoom.get_xlim()
+    assert zoom.get_xlabel() == "time [ms]" and lo == 0.0 and hi <= 200.0
+    # the switch is in the middle part of the zoom, not in its first pixels
+    assert 0.05 * hi < switch * 1e3 < 0.8 * hi
+    k = _line(zoom, "gain").get_ydata()
+    assert k.min() == pytest.approx(r.meta["v1"]) and k.max() == pytest.approx(r.meta["v2"], rel=1e-3)
+    plt.close(fig)
+
+
+def test_fig9_gives_the_settled_error_its_own_scale(table3_run):
+    r = figures.Results(table3_run)
+    fig = figures.errors_figure(r)
+    de = r["controller.arm1.de[5]"] * 1e3
+    late_ax = [ax for ax in fig.axes if ax.get_title().startswith("t >=")][0]
+    rate_ax = fig.axes[3]  # row 2, column 2: de after reaching
+    t_s = late_ax.get_xlim()[0]
+    assert t_s > r.t[0]
+    late = de[r.t >= t_s]
+    lo, hi = rate_ax.get_ylim()
+    # limits from the data after the start-up (the t = 0 spike is left out): they hug it
+    assert lo <= min(late.min(), 0.0) and hi >= max(late.max(), 0.0)
+    assert hi - lo < 1.3 * (max(late.max(), 0.0) - min(late.min(), 0.0))
+    assert abs(de[0]) > 10 * (hi - lo)  # the spike that set the scale before is far outside
+    plt.close(fig)
+
+
+def test_figs10_11_share_a_scale_and_separate_the_two_switching_lines(paper_run):
+    main, base = _results(paper_run)
+    limits = figures.phase_limits(main, base)
+    f11 = figures.phase_figure(main, "DSMC", 11, limits)
+    f10 = figures.phase_figure(base, "conventional controller", 10, limits)
+    left11, left10 = f11.axes[0], f10.axes[0]
+    assert left11.get_xlim() == left10.get_xlim() and left11.get_ylim() == left10.get_ylim()
+    for fig, run in ((f11, main), (f10, base)):
+        e, de = run["controller.arm1.e[5]"] * 1e3, run["controller.arm1.de[5]"] * 1e3
+        ax = fig.axes[0]
+        # data-driven, not symmetric: the y-range is that of the two runs (plus 0), padded by 6 %
+        lo, hi = ax.get_ylim()
+        assert lo <= de.min() and hi >= de.max()
+        zoom = _axes_by_title(fig, "zoom")
+        fig.canvas.draw()
+        gaps = []
+        for x in zoom.get_xlim():
+            y_sigma = np.interp(x, *_line(zoom, "sigma_line_zoom").get_data())
+            y_p = np.interp(x, *_line(zoom, "p_line_zoom").get_data())
+            pix = zoom.transData.transform([[x, y_sigma], [x, y_p]])
+            gaps.append(abs(pix[0, 1] - pix[1, 1]))
+        assert max(gaps) > 20.0, gaps  # pixels apart at the end of the zoom
+        # and on the plane at the shared scale the two lines coincide within a few pixels: why the zoom exists
+        y_s = np.interp(ax.get_xlim()[1], *_line(ax, "sigma_line").get_data())
+        y_p = np.interp(ax.get_xlim()[1], *_line(ax, "p_line").get_data())
+        pix = ax.transData.transform([[ax.get_xlim()[1], y_s], [ax.get_xlim()[1], y_p]])
+        assert abs(pix[0, 1] - pix[1, 1]) < max(gaps)
+        plt.close(fig)
+    del e
+
+
+def test_fig12_has_the_conventional_baseline_and_a_log_axis_without_the_t0_value(table3_run):
+    main, base = _results(table3_run)
+    fig = figures.object_path_figure(main, base)
+    path_ax, err_ax = fig.axes[0], fig.axes[1]
+    _line(path_ax, "path_conventional")
+    conv = _line(err_ax, "error_conventional").get_ydata()
+    assert np.allclose(conv, np.maximum(figures._object_error(base) * 1e3, 1e-300))
+    err = figures._object_error(main) * 1e3
+    assert err[0] < 1e-9  # on the path at t = 0: round-off
+    lo, hi = err_ax.get_ylim()
+    assert err_ax.get_yscale() == "log"
+    later = np.concatenate([err[1:], conv[1:]])
+    assert lo == pytest.approx(later[later > 0].min() / 2) and hi == pytest.approx(later.max() * 2)
+    assert np.log10(hi / lo) < np.log10(hi / err[0]) - 4  # the t = 0 value would have added > 4 decades
+    plt.close(fig)
+
+
+def test_forces_scale_excludes_the_startup_and_the_legend_is_given_once(paper_run):
+    r = figures.Results(paper_run)
+    fig = figures.forces_figure(r)
+    w = figures._startup(r)
+    late = r.t > w
+    assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert len(labels) == len(set(labels)) == 4
+    for row, c in enumerate(("x", "z")):
+        whole = fig.axes[2 * row + 1]
+        lo, hi = whole.get_ylim()
+        data = np.concatenate([r[f"plant.arm{j}.F.{c}"][late] for j in (1, 2)])
+        assert lo <= data.min() and hi >= data.max() and hi - lo < 1.2 * np.ptp(data)
+    peak = np.max(np.abs(r["plant.arm1.F.x"]))
+    assert peak > fig.axes[1].get_ylim()[1]  # the start-up peak is off the whole-run scale...
+    assert fig.axes[0].get_ylim()[1] >= peak  # ...and on the start-up panel's
+    # arm 1 is drawn wide under a thin arm 2: equal F_z stay both visible
+    widths = sorted(ln.get_linewidth() for ln in fig.axes[3].get_lines() if "actual" in str(ln.get_label()))
+    assert widths[-1] > 2 * widths[0]
+    plt.close(fig)
+
+
+def test_mass_estimate_has_no_offset_axis_and_a_linear_time_axis(estimated_run):
+    r = figures.Results(estimated_run)
+    assert r.has(MASS_ESTIMATE)
+    fig = figures.mass_estimate_figure(r)
+    fig.canvas.draw()
+    top, dev = fig.axes
+    for ax in fig.axes:
+        assert ax.get_xscale() == "linear"
+        assert ax.yaxis.get_offset_text().get_text() == "" and ax.xaxis.get_offset_text().get_text() == ""
+    true = r.meta["true_mass_kg"]
+    lo, hi = top.get_ylim()
+    assert hi - lo >= 0.04 * true - 1e-12  # noise of 1e-5 kg is not blown up to full height
+    refs = [ln.get_label() for ln in top.get_lines() if ln.get_gid() != "estimate"]
+    assert refs == [f"true (plant) = nominal = {true:g} kg"]  # one line, not two on top of each other
+    assert dev.get_ylabel() == "estimate - true [g]"
+    assert np.allclose(dev.get_lines()[0].get_ydata(), (r[MASS_ESTIMATE] - true) * 1e3)
+    plt.close(fig)
+
+
+def test_animation_labels_the_arms_marks_the_bases_and_crops(paper_run):
+    r = figures.Results(paper_run)
+    fig, _anim = figures.animation_figure(r, frames=10)
+    ax = fig.axes[0]
+    texts = {t.get_text() for t in ax.texts}
+    assert {"arm 1 base", "arm 2 base"} <= texts
+    for j, base in enumerate(r.meta["bases"], start=1):
+        marker = _line(ax, f"base{j}")
+        assert marker.get_xdata()[0] == base[0] and marker.get_ydata()[0] == base[1]
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert {"arm 1", "arm 2", "object"} <= set(labels)
+    # the axes box has the data's aspect ratio: no white band left or right of the equal-aspect plot
+    fig.canvas.draw()
+    box = ax.get_window_extent()
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert box.height / box.width == pytest.approx((y1 - y0) / (x1 - x0), rel=0.02)
+    # and the limits hug what moves (a 3 cm margin, plus room for the base labels)
+    pts = np.vstack([figures._arm_points(r, j, k) for j in (1, 2) for k in range(0, r.t.size, 50)])
+    assert x0 >= pts[:, 0].min() - 0.05 and x1 <= max(pts[:, 0].max(), r["trajectory.object.x_d"].max()) + 0.15
+    plt.close(fig)
+
+
+# -- the sweep's figure --------------------------------------------------------------------------
+
+
+def test_sweep_figure_reads_at_a_glance(tmp_path):
+    from cosim.sweep import DEFINITION, sweep_figure, write_table
+
+    keys = ["object.m"]
+    (tmp_path / DEFINITION).write_text(json.dumps({"keys": keys, "mode": "grid", "units": {"object.m": "kg"},
+                                                   "scenario": "built-in scenario 'paper'"}))
+    (tmp_path / "scenario.toml").write_text("[simulation]\nstep = 0.001\n[metrics]\nmax_drift = 1e-6\n"
+                                            "[force_distribution]\nf_max = 50.0\n")
+    masses = [0.8, 1.0, 1.2, 1.4]
+    rows = [{"run": n, "point": f"p{n}", "object.m": m, "status": "ok", "error": "", "worker": "",
+             "rms_error_cycle1_m": 7.4e-3 - 1e-4 * n, "rms_error_cycle2_m": 3e-4 * (n + 1),
+             "cycle2_over_cycle1": 0.04 * (n + 1), "max_abs_force_N": 13 + 1.5 * n,
+             "max_constraint_drift_m": 6.96e-13 - 1e-15 * n, "reach_time_s": 0.003, "real_time_factor": 20.0 - n}
+            for n, m in enumerate(masses)]
+    write_table(tmp_path, keys, rows)
+    fig = sweep_figure(tmp_path)
+    fig.canvas.draw()
+    assert fig._suptitle.get_text() == "sweep of built-in scenario 'paper' over object.m: 4 runs, 4 ok"
+    drift = _axes_by_title(fig, "max constraint drift")
+    assert drift.get_yscale() == "log"
+    assert drift.get_ylim()[1] > 1e-6  # the divergence limit is on the plot: 7e-13 reads as negligible
+    for ax in fig.axes:
+        assert ax.yaxis.get_offset_text().get_text() == "", ax.get_title()
+    reach = _axes_by_title(fig, "reach time")
+    assert not any(len(ln.get_xdata()) > 1 and ln.get_linestyle() not in ("None", "", " ")
+                   for ln in reach.get_lines() if ln.get_gid() is None and "step" not in str(ln.get_label())), \
+        "reach time joined by lines like a trend"
+    assert any("resolved to the step" in t.get_text() for t in reach.texts)
+    machine = _axes_by_title(fig, "real-time factor")
+    assert "machine" in machine.get_title() and len(machine.patches) == 4
+    first = _axes_by_title(fig, "RMS error, 1st cycle")
+    visible = [t for t in first.get_yticklabels() if t.get_text()
+               and first.get_ylim()[0] <= t.get_position()[1] <= first.get_ylim()[1]]
+    assert len(visible) >= 3
+    assert_no_overlapping_labels(fig)
+    plt.close(fig)
