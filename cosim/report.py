@@ -338,7 +338,8 @@ def _symlog_ticks(ax: Any, values: np.ndarray, linthresh: float) -> None:
     top = float(finite.max()) if finite.size else 1.0
     lo_dec, hi_dec = math.floor(math.log10(linthresh)), math.ceil(math.log10(max(top, linthresh)))
     step = max(1, math.ceil((hi_dec - lo_dec + 1) / 5))
-    decades = [10.0 ** k for k in range(hi_dec, lo_dec - 1, -step)]
+    # no label at +/-linthresh itself: it sits one decade from the 0 label
+    decades = [10.0 ** k for k in range(hi_dec, lo_dec, -step) if k >= lo_dec + 1] or [10.0 ** hi_dec]
     ax.yaxis.set_major_locator(FixedLocator(sorted([-d for d in decades] + [0.0] + decades)))
     ax.yaxis.set_minor_locator(NullLocator())
 

@@ -8,7 +8,6 @@ boxes.
 from __future__ import annotations
 
 import json
-from itertools import combinations
 from pathlib import Path
 
 import matplotlib
@@ -17,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from figure_util import assert_no_overlapping_labels  # noqa: E402
 
 from cosim import figures  # noqa: E402
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
@@ -57,42 +57,13 @@ def _results(directory: Path) -> tuple[figures.Results, figures.Results]:
     return main, base
 
 
-# -- text overlap ------------------------------------------------------------------------------
-
-
-def _texts(fig: plt.Figure) -> list[tuple[str, object]]:
-    """The visible, non-empty labels of every axes (ticks, axis labels, titles) and the figure titles."""
-    fig.canvas.draw()
-    renderer = fig.canvas.get_renderer()
-    found = []
-    for ax in fig.axes:
-        items = [ax.xaxis.label, ax.yaxis.label, ax.title, ax._left_title, ax._right_title,
-                 *ax.get_xticklabels(), *ax.get_yticklabels()]
-        lo_x, hi_x = sorted(ax.get_xlim())
-        lo_y, hi_y = sorted(ax.get_ylim())
-        for t in items:
-            if not t.get_visible() or not t.get_text().strip():
-                continue
-            x, y = t.get_position()
-            if t in ax.get_xticklabels() and not lo_x - 1e-12 * abs(lo_x) <= x <= hi_x + 1e-12 * abs(hi_x):
-                continue  # outside the axis: matplotlib does not draw it
-            if t in ax.get_yticklabels() and not lo_y - 1e-12 * abs(lo_y) <= y <= hi_y + 1e-12 * abs(hi_y):
-                continue
-            found.append((f"{ax.get_title()!r}: {t.get_text()!r}", t.get_window_extent(renderer)))
-    for t in (fig._suptitle,):
-        if t is not None and t.get_text():
-            found.append((f"suptitle {t.get_text()!r}", t.get_window_extent(renderer)))
-    return found
-
-
-def assert_no_overlapping_labels(fig: plt.Figure, shrink: float = 1.0) -> None:
-    """No two labels' bounding boxes intersect (by more than ``shrink`` pixels on each side)."""
-    boxes = _texts(fig)
-    clashes = []
-    for (na, a), (nb, b) in combinations(boxes, 2):
-        if (min(a.x1, b.x1) - max(a.x0, b.x0) > 2 * shrink) and (min(a.y1, b.y1) - max(a.y0, b.y0) > 2 * shrink):
-            clashes.append(f"{na} / {nb}")
-    assert not clashes, "overlapping labels: " + "; ".join(clashes[:5])
+def test_the_overlap_check_catches_overlapping_labels():
+    fig, axes = plt.subplots(1, 2, figsize=(2.5, 2))
+    axes[1].set_ylabel("a long y label of the right panel")
+    axes[0].set_xticks(np.linspace(0, 1, 12))
+    with pytest.raises(AssertionError, match="overlapping labels"):
+        assert_no_overlapping_labels(fig)
+    plt.close(fig)
 
 
 def _axes_by_title(fig: plt.Figure, start: str) -> plt.Axes:
@@ -175,7 +146,7 @@ def test_figs10_11_share_a_scale_and_separate_the_two_switching_lines(paper_run)
     left11, left10 = f11.axes[0], f10.axes[0]
     assert left11.get_xlim() == left10.get_xlim() and left11.get_ylim() == left10.get_ylim()
     for fig, run in ((f11, main), (f10, base)):
-        e, de = run["controller.arm1.e[5]"] * 1e3, run["controller.arm1.de[5]"] * 1e3
+        de = run["controller.arm1.de[5]"] * 1e3
         ax = fig.axes[0]
         # data-driven, not symmetric: the y-range is that of the two runs (plus 0), padded by 6 %
         lo, hi = ax.get_ylim()
@@ -195,7 +166,6 @@ def test_figs10_11_share_a_scale_and_separate_the_two_switching_lines(paper_run)
         pix = ax.transData.transform([[ax.get_xlim()[1], y_s], [ax.get_xlim()[1], y_p]])
         assert abs(pix[0, 1] - pix[1, 1]) < max(gaps)
         plt.close(fig)
-    del e
 
 
 def test_fig12_has_the_conventional_baseline_and_a_log_axis_without_the_t0_value(table3_run):
