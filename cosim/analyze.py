@@ -579,6 +579,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
                 print(f"note: closed loop {c.case} at mu = {c.mu:g} unstable (max Re "
                       f"{float(np.max(c.sweep.max_real_motion)):.3g} 1/s)", file=sys.stderr)
     verdict = "all conditions hold" if a.all_conditions_hold else f"{len(a.failed)} condition(s) fail"
+    unstable = [c for c in a.cases if not c.sweep.stable]
+    if a.all_conditions_hold and unstable and not a.strict:
+        verdict = (f"the paper's conditions hold; the closed-loop linearization finds {len(unstable)} case(s) "
+                   "unstable (not counted; --strict counts them)")
     print(f"{verdict}; report in {html_path}, data in {json_path}")
     return 0 if a.all_conditions_hold else 1
 

@@ -333,8 +333,8 @@ def forces_figure(r: Results) -> plt.Figure:
             gap = float(np.max(np.abs(series[0][late] - series[1][late])))
             span = float(np.ptp(np.concatenate([x[late] for x in series])))
             if gap < 0.05 * max(span, 1e-12):
-                ax_l.text(0.01, 0.03, f"arms 1 and 2 within {gap:.2g} N of each other", transform=ax_l.transAxes,
-                          fontsize=8, color="0.25")
+                ax_l.text(0.99, 0.04, f"arms 1 and 2 within {gap:.2g} N of each other", transform=ax_l.transAxes,
+                          fontsize=8, color="0.25", ha="right", bbox={"fc": "white", "ec": "0.8", "pad": 2})
         peak = max(float(np.max(np.abs(x[early]))) for x in series)
         ax_e.set_title(f"start-up, first {w * 1e3:.0f} ms" if row == 0 else "", fontsize=10)
         ax_l.set_title(f"whole run, scale of t > {w * 1e3:.0f} ms (start-up peak {peak:.3g} N at left)"
