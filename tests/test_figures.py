@@ -261,7 +261,7 @@ def test_sweep_figure_reads_at_a_glance(tmp_path):
                                             "[force_distribution]\nf_max = 50.0\n")
     masses = [0.8, 1.0, 1.2, 1.4]
     rows = [{"run": n, "point": f"p{n}", "object.m": m, "status": "ok", "error": "", "worker": "",
-             "rms_error_cycle1_m": 7.4e-3 - 1e-4 * n, "rms_error_cycle2_m": 3e-4 * (n + 1),
+             "rms_error_cycle1_m": 7.4e-3 - 1e-4 * n, "rms_error_cycle2_m": 5e-5 * (n + 1),
              "cycle2_over_cycle1": 0.04 * (n + 1), "max_abs_force_N": 13 + 1.5 * n,
              "max_constraint_drift_m": 6.96e-13 - 1e-15 * n, "reach_time_s": 0.003, "real_time_factor": 20.0 - n}
             for n, m in enumerate(masses)]
@@ -281,9 +281,11 @@ def test_sweep_figure_reads_at_a_glance(tmp_path):
     assert any("resolved to the step" in t.get_text() for t in reach.texts)
     machine = _axes_by_title(fig, "real-time factor")
     assert "machine" in machine.get_title() and len(machine.patches) == 4
-    first = _axes_by_title(fig, "RMS error, 1st cycle")
-    visible = [t for t in first.get_yticklabels() if t.get_text()
-               and first.get_ylim()[0] <= t.get_position()[1] <= first.get_ylim()[1]]
-    assert len(visible) >= 3
+    for title in ("RMS error, 1st cycle", "RMS error, 2nd cycle"):
+        ax = _axes_by_title(fig, title)
+        visible = [t for t in ax.get_yticklabels() if t.get_text()
+                   and ax.get_ylim()[0] <= t.get_position()[1] <= ax.get_ylim()[1]]
+        assert len(visible) >= 3, (title, [t.get_text() for t in visible])
+    assert _axes_by_title(fig, "RMS error, 2nd cycle").get_yscale() == "log"  # 0.05..0.2 mm and the 1 mm line
     assert_no_overlapping_labels(fig)
     plt.close(fig)
