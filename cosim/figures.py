@@ -289,7 +289,8 @@ def object_path_figure(r: Results, baseline: Results | None = None) -> plt.Figur
     ae.set_title("tracking error (dotted: cycle ends)", fontsize=10)
     ae.grid(alpha=0.3, which="both")
     ae.legend(fontsize=8, loc="upper right")
-    fig.suptitle("Fig. 12 - object trajectory" + (", DSMC and the conventional baseline" if baseline else ""),
+    main_name = {"dsmc": "DSMC"}.get(runs[0][1], runs[0][1])
+    fig.suptitle("Fig. 12 - object trajectory" + (f", {main_name} and the conventional baseline" if baseline else ""),
                  fontsize=11)
     return fig
 
@@ -487,7 +488,10 @@ def render_all(directory: Path, with_animation: bool = True) -> list[Path]:
     j, i = _element(main.meta)
     if main.has(f"controller.arm{j}.k[{i}]"):
         paths.append(fig_gain(main, out))
-    paths.append(fig_errors(main, out))
+    # A user's controller (controller.type = "module:Class") need not publish e and de: no Figs. 9 and 11 then.
+    has_errors = main.has(f"controller.arm{j}.e[{i}]") and main.has(f"controller.arm{j}.de[{i}]")
+    if has_errors:
+        paths.append(fig_errors(main, out))
     baseline_dir = directory / "conventional"
     base = None
     if controller != "conventional" and (baseline_dir / "results.csv").exists():
@@ -496,8 +500,9 @@ def render_all(directory: Path, with_animation: bool = True) -> list[Path]:
     if controller == "conventional":
         paths.append(fig_phase(main, out, "conventional controller", "fig10_phase_conventional.png", 10))
     else:
-        limits = phase_limits(main, base) if base is not None else None
-        paths.append(fig_phase(main, out, "DSMC", "fig11_phase_dsmc.png", 11, limits))
+        limits = phase_limits(main, base) if base is not None and has_errors else None
+        if has_errors:
+            paths.append(fig_phase(main, out, "DSMC", "fig11_phase_dsmc.png", 11, limits))
         if base is not None:
             paths.append(fig_phase(base, out, "conventional controller", "fig10_phase_conventional.png", 10, limits))
     paths.append(fig_object_path(main, out, base))

@@ -21,7 +21,7 @@ EXAMPLE = ROOT / "examples" / "pd_gravity.toml"
 def test_the_example_runs_through_the_cli_and_reports_its_metrics(tmp_path):
     out = tmp_path / "pd"
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(EXAMPLE), "--out", str(out), "-q",
-                           "--no-figures", "--set", "simulation.stop=0.5",
+                           "--set", "output.animation=false", "--set", "simulation.stop=0.5",
                            "--set", "controller.compare_conventional=false"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -34,6 +34,9 @@ def test_the_example_runs_through_the_cli_and_reports_its_metrics(tmp_path):
     assert s["reach_time_s"] is None and s["gain_switch_time_s"] is None and "reach_time_user_s" in s
     names = (out / "results.csv").open().readline()
     assert '"controller.arm1.T[1]"' in names
+    # The figures that need only the plant's and the trajectory's signals are drawn; Figs. 8, 9, 11 need e, de, k.
+    figures = {p.name for p in (out / "figures").iterdir()}
+    assert {"fig12_object_path.png", "forces.png"} <= figures and "fig09_errors.png" not in figures
 
 
 def test_the_example_law_is_the_formula_of_its_docstring():
