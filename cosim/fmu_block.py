@@ -98,6 +98,7 @@ class FmuBlock:
         # FMI 3 get/set take the number of values as a 5th argument; FMI 2 does not.
         self._nvals_in = self._nvals(len(self.inputs))
         self._nvals_out = self._nvals(len(self.outputs))
+        self._n_in, self._n_out = len(self.inputs), len(self.outputs)
 
     def _nvals(self, n: int) -> tuple[int, ...]:
         return (n,) if self.fmi_version == "3" else ()
@@ -158,6 +159,7 @@ class FmuBlock:
         self._set_real = f["fmi2SetReal"]
         self._get_real = f["fmi2GetReal"]
         self._do_step = f["fmi2DoStep"]
+        self._step_tail: tuple[object, ...] = (1,)  # noSetFMUStatePriorCurrentPoint
         self._call("fmi2SetupExperiment", self._component, 0, 0.0, start_time, 0, 0.0)
         self._set_parameters()
         self._call("fmi2EnterInitializationMode", self._component)
@@ -182,11 +184,11 @@ class FmuBlock:
         f = fmu._functions
         self._set_real = f["fmi3SetFloat64"]
         self._get_real = f["fmi3GetFloat64"]
-        self._do_step3 = f["fmi3DoStep"]
+        self._do_step = f["fmi3DoStep"]
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
-        # fmi3DoStep's output arguments, referenced once rather than on every step.
-        self._step_outputs = (*(ctypes.byref(f) for f in self._flags), ctypes.byref(self._last_time))
+        # noSetFMUStatePriorCurrentPoint, then fmi3DoStep's output arguments, referenced once.
+        self._step_tail = (True, *(ctypes.byref(f) for f in self._flags), ctypes.byref(self._last_time))
         self._call("fmi3EnterInitializationMode", self._component, False, 0.0, start_time, False, 0.0)
         self._set_parameters()
         self._call("fmi3ExitInitializationMode", self._component)
@@ -204,26 +206,29 @@ class FmuBlock:
             self.set(list(self._parameters), list(self._parameters.values()))
 
     # -- stepping (hot path) ---------------------------------------------------
+    @property
+    def input_buffer(self) -> np.ndarray:
+        """The array :meth:`set_inputs` hands to the FMU: fill it in place and pass it to skip a copy."""
+        return self._in_val
+
     def set_inputs(self, values: np.ndarray) -> None:
         """Set all wired inputs (ordered as :attr:`inputs`)."""
-        self._in_val[:] = values
-        status = self._set_real(self._component, self._in_vr, len(self.inputs), self._in_ptr, *self._nvals_in)
+        if values is not self._in_val:
+            self._in_val[:] = values
+        status = self._set_real(self._component, self._in_vr, self._n_in, self._in_ptr, *self._nvals_in)
         if status > FMI_WARNING:
             self._raise("setReal(inputs)", status)
 
     def do_step(self, t: float, dt: float) -> None:
         """Advance the FMU from ``t`` to ``t + dt``."""
-        if self.fmi_version == "2":
-            status = self._do_step(self._component, t, dt, 1)
-        else:
-            status = self._do_step3(self._component, t, dt, True, *self._step_outputs)
+        status = self._do_step(self._component, t, dt, *self._step_tail)
         if status > FMI_WARNING:
             self._raise(f"doStep(t={t:.6g}, h={dt:.6g})", status)
         self.time = t + dt
 
     def get_outputs(self) -> np.ndarray:
         """All wired outputs (ordered as :attr:`outputs`); a reused buffer."""
-        status = self._get_real(self._component, self._out_vr, len(self.outputs), self._out_ptr, *self._nvals_out)
+        status = self._get_real(self._component, self._out_vr, self._n_out, self._out_ptr, *self._nvals_out)
         if status > FMI_WARNING:
             self._raise("getReal(outputs)", status)
         return self._out_val

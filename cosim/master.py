@@ -132,6 +132,7 @@ class Master:
             raise WiringError(f"block names must be unique; {self.plant.name!r} is used twice")
         self._check_and_index()
         self._order = self._dependency_order()
+        self._layout()
 
     # -- wiring -------------------------------------------------------------------
     def _check_and_index(self) -> None:
@@ -188,6 +189,28 @@ class Master:
             units += [getattr(blk, "units", {}).get(s, "1") for s in blk.outputs]
         return units
 
+    def _layout(self) -> None:
+        """Columns of the signal bus and, per block, where its inputs come from (computed once).
+
+        The bus is one float row: time, then every output of the plant and of the
+        Python blocks in dependency order (the recorded row). Each consumer gets
+        an index array into it, so a step gathers its inputs with one ``take``.
+        """
+        col = 1
+        self._cols: dict[str, slice] = {}
+        for n in [self.plant.name, *self._order]:
+            width = len(self._all[n].outputs)
+            self._cols[n] = slice(col, col + width)
+            col += width
+        self._width = col
+        self._in_cols: dict[str, np.ndarray] = {}
+        for n, blk in self._all.items():
+            idx = np.zeros(len(blk.inputs), dtype=np.intp)
+            for g in self._groups:
+                if g.target == n:
+                    idx[g.dst_idx] = self._cols[g.source].start + g.src_idx
+            self._in_cols[n] = idx
+
     def run(
         self,
         stop_time: float,
@@ -205,24 +228,25 @@ class Master:
         if n_steps < 1:
             raise WiringError(f"stop_time: expected > start_time + step, got {stop_time!r}")
         names = self.signal_names()
-        data = np.full((n_steps + 1, 1 + len(names)), np.nan)
-        inputs = {n: np.zeros(len(b.inputs)) for n, b in self._all.items()}
-        outputs = {n: np.zeros(len(b.outputs)) for n, b in self._all.items()}
-        previous = {n: np.zeros(len(b.outputs)) for n, b in self._all.items()}
-        slices, col = {}, 1
-        for n in [self.plant.name, *self._order]:
-            slices[n] = slice(col, col + len(self._all[n].outputs))
-            col += len(self._all[n].outputs)
-        groups_into = {n: [g for g in self._groups if g.target == n] for n in self._all}
+        data = np.full((n_steps + 1, self._width), np.nan)
+        bus = np.zeros(self._width)  # this communication point's values (the row being recorded)
         jacobi = self.ordering == "jacobi"
-        every = {n: self.every.get(n, 1) for n in self._order}
-        plant, h = self.plant, self.step
+        prev = np.zeros(self._width) if jacobi else bus  # what the blocks read: the bus, or its copy (Jacobi)
         for n, blk in self.blocks.items():
             blk.reset()
             start = np.asarray(blk.initial_outputs(), dtype=float)  # what Jacobi's delayed connections carry at t0
-            if start.shape != outputs[n].shape:
-                raise WiringError(f"{n}.initial_outputs(): expected shape {outputs[n].shape}, got {start.shape}")
-            outputs[n][:] = start
+            width = self._cols[n].stop - self._cols[n].start
+            if start.shape != (width,):
+                raise WiringError(f"{n}.initial_outputs(): expected shape {(width,)}, got {start.shape}")
+            bus[self._cols[n]] = start
+        # Per block, in order: (step, input columns, input buffer, first and last output column, every).
+        stages = [(self.blocks[n].step, self._in_cols[n], np.zeros(len(self._in_cols[n])),
+                   self._cols[n].start, self._cols[n].stop, self.every.get(n, 1)) for n in self._order]
+        plant, h = self.plant, self.step
+        out_lo, out_hi = self._cols[plant.name].start, self._cols[plant.name].stop
+        plant_cols = self._in_cols[plant.name]
+        plant_in = np.zeros(len(plant_cols))
+        get_outputs, set_inputs, do_step = plant.get_outputs, plant.set_inputs, plant.do_step
         message, completed, k, n_rows = "completed", True, 0, 0
         started = time.perf_counter()
         try:
@@ -230,21 +254,16 @@ class Master:
             report_every = max(1, n_steps // 100)
             for k in range(n_steps + 1):
                 t = start_time + k * h
-                outputs[plant.name][:] = plant.get_outputs()
+                bus[0] = t
+                bus[out_lo:out_hi] = get_outputs()
                 if jacobi:
-                    for n in self._all:
-                        previous[n][:] = outputs[n]
-                source = previous if jacobi else outputs
-                for n in self._order:
-                    if k % every[n] == 0:
-                        u = inputs[n]
-                        for g in groups_into[n]:
-                            u[g.dst_idx] = source[g.source][g.src_idx]
-                        outputs[n][:] = self.blocks[n].step(t, u)
+                    prev[:] = bus
+                for step, cols, u, lo, hi, every in stages:
+                    if every == 1 or k % every == 0:
+                        prev.take(cols, out=u, mode="clip")  # indices are in range: clip skips the bounds buffer
+                        bus[lo:hi] = step(t, u)
                 row = data[k]
-                row[0] = t
-                for n, sl in slices.items():
-                    row[sl] = outputs[n]
+                row[:] = bus
                 n_rows = k + 1
                 if check is not None:
                     problem = check(k, row)
@@ -253,11 +272,9 @@ class Master:
                         break
                 if k == n_steps:
                     break
-                u = inputs[plant.name]
-                for g in groups_into[plant.name]:
-                    u[g.dst_idx] = source[g.source][g.src_idx]
-                plant.set_inputs(u)
-                plant.do_step(t, h)
+                prev.take(plant_cols, out=plant_in, mode="clip")
+                set_inputs(plant_in)
+                do_step(t, h)
                 if progress is not None and k % report_every == 0:
                     progress((k + 1) / n_steps)
         except (RuntimeError, ValueError, ArithmeticError) as exc:

@@ -254,8 +254,11 @@ def divergence_check(master: Master, max_drift: float) -> Callable[[int, np.ndar
     drift_col = 1 + names.index(f"{PLANT}.constraint.residual")
     status_col = 1 + names.index(f"{FORCE}.force.status")
 
+    zeros = np.zeros(1 + len(names))
+
     def check(k: int, row: np.ndarray) -> str | None:
-        if not np.isfinite(row.sum()):
+        # 0 * x is 0 for every finite x and NaN for inf or NaN: one dot product checks the whole row
+        if not row.dot(zeros) == 0.0:
             bad = [names[i - 1] for i in np.flatnonzero(~np.isfinite(row)) if i > 0]
             return f"non-finite values in {', '.join(bad[:4])}"
         if row[drift_col] > max_drift:
