@@ -17,6 +17,12 @@ outputs. ``reset()`` returns the block to its initial state.
 
 The returned array may be a buffer the block reuses on the next call: copy it
 if you keep it.
+
+A block may offer ``input_buffer``, a float array of ``len(inputs)`` that it
+reads its inputs from: the master then gathers the inputs straight into it and
+passes it as ``u``, which saves the block one copy per step (the controllers'
+compiled C reads it directly). Blocks without one (``None``) get the master's
+own buffer.
 """
 
 from __future__ import annotations
@@ -56,6 +62,7 @@ class Block:
     outputs: tuple[str, ...] = ()
     units: dict[str, str]
     dt: float | None = None
+    input_buffer: np.ndarray | None = None
 
     def step(self, t: float, u: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError

@@ -16,6 +16,7 @@ The returned arrays are reused buffers: copy them if you keep them.
 from __future__ import annotations
 
 import ctypes
+import functools
 import tempfile
 from pathlib import Path
 
@@ -77,6 +78,11 @@ class CompiledFunction:
             ctypes.POINTER(ctypes.c_double),
             ctypes.c_int,
         ]
+        # The hot path: a pointer of its own without argtypes (ctypes then converts nothing per call;
+        # every argument is already a C array of the declared type) with the arguments bound once.
+        raw = self._lib[self.name]
+        raw.restype = ctypes.c_int
+        self._invoke = functools.partial(raw, self._arg, self._res, self._iw, self._w, ctypes.c_int(0))
 
     @property
     def input_buffers(self) -> list[np.ndarray]:
@@ -89,7 +95,7 @@ class CompiledFunction:
 
     def call(self) -> None:
         """Evaluate on the current contents of :attr:`input_buffers`."""
-        status = self._fn(self._arg, self._res, self._iw, self._w, 0)
+        status = self._invoke()
         if status != 0:
             raise RuntimeError(f"{self.name}: generated code returned status {status}")
 

@@ -525,6 +525,7 @@ class _ArmLawController(Block):
             u_buf, p_buf = self._fast.input_buffers
             p_buf[:, 0] = gains.parameter_vector()
             self._u_buf = u_buf[:, 0]
+            self.input_buffer = self._u_buf  # the master gathers the inputs straight into the C input
             self._y_buf = self._fast.output_buffers[0][:, 0]
             self._call = self._fast.call
 
@@ -548,7 +549,8 @@ class _ArmLawController(Block):
             return control_law(self.gains, u, self._with_fuzzy)
         if len(u) != self._n_in:
             raise SignalError(f"{self.name}: expected {self._n_in} inputs, got {len(u)}")
-        self._u_buf[:] = u
+        if u is not self._u_buf:
+            self._u_buf[:] = u
         self._call()
         return self._y_buf
 

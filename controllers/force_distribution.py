@@ -728,6 +728,9 @@ class _CompiledBackend:
                 and np.shares_memory(self._out, self.fast.output_buffers[0])):
             raise RuntimeError("force_distribution: expected contiguous compiled buffers")
         self._i_feas = 2 * problem.n_x + problem.n_g
+        self._x0 = self._in[N_PARAMS:]  # the warm start: views, so no slicing per solve
+        self._x = self._out[: problem.n_x]
+        self._call = self.fast.call
         self._feas_tol = config.feas_tol
         self._opt_tol = config.opt_tol
         self._warm = config.warm_start
@@ -745,10 +748,11 @@ class _CompiledBackend:
         return ca.Function(name, [z], [ca.vertcat(body, total)], ["z"], ["w"])
 
     def reset(self) -> None:
-        self._in[N_PARAMS:] = 0.0
+        self._x0[:] = 0.0
         self._is_warm = False
 
     def solve(self, params: np.ndarray | tuple[float, ...]) -> tuple[np.ndarray, Status]:
+        """Solve for ``params``; the forces are a view of the output buffer (valid until the next solve)."""
         self._in[:N_PARAMS] = params
         was_warm = self._is_warm
         x, status = self._attempt()
@@ -760,10 +764,10 @@ class _CompiledBackend:
     def _attempt(self) -> tuple[np.ndarray, Status]:
         """One solve from the current warm start; updates or clears the warm start."""
         out = self._out
-        self.fast.call()
+        self._call()
         i = self._i_feas
-        feas, kkt, total = out[i], out[i + 1], out[i + 2]
-        x = out[: self.n_x]
+        feas, kkt, total = out[i:i + 3].tolist()
+        x = self._x
         if not total < math.inf:  # also catches NaN
             status = Status.FAILED
         elif feas > self._feas_tol:
@@ -773,10 +777,10 @@ class _CompiledBackend:
         else:
             status = Status.FAILED
         if status is Status.OPTIMAL and self._warm:
-            self._in[N_PARAMS:] = x
+            self._x0[:] = x
             self._is_warm = True
         else:
-            self._in[N_PARAMS:] = 0.0
+            self._x0[:] = 0.0
             self._is_warm = False
             if status is Status.FAILED and not np.all(np.isfinite(x)):
                 return np.zeros(self.n_x), status
@@ -848,6 +852,7 @@ class ForceDistribution(Block):
         self._mass = config.mass
         self._inertia = config.inertia_for(config.mass)
         self._y = np.zeros(2 * k + 1)
+        self._in_shape = (len(self.inputs),)
         self.last_status: Status | None = None
 
     # -- mass -------------------------------------------------------------------
@@ -943,23 +948,25 @@ class ForceDistribution(Block):
     # -- block interface ----------------------------------------------------------
     def step(self, t: float, u: np.ndarray) -> np.ndarray:
         """Outputs ``[F_x^1, F_z^1, ..., F_z^k, status]`` for inputs ``u`` (reused buffer)."""
-        u = np.asarray(u, dtype=float)
-        n_in = len(self.inputs)
-        if u.shape != (n_in,):
-            raise SignalError(f"force: expected inputs of shape ({n_in},), got {u.shape}")
-        phi, xdd, zdd, phidd = u[:4].tolist()
+        if not isinstance(u, np.ndarray) or u.shape != self._in_shape:
+            u = np.asarray(u, dtype=float)
+            if u.shape != self._in_shape:
+                raise SignalError(f"force: expected inputs of shape {self._in_shape}, got {u.shape}")
+        values = u.tolist()
+        phi, xdd, zdd, phidd = values[:4]
         if not (math.isfinite(phi) and math.isfinite(xdd) and math.isfinite(zdd)
                 and math.isfinite(phidd)):
             raise SignalError(f"force: expected finite inputs, got {u}")
-        mass, inertia = self._mass, self._inertia
         if self.mass_input:  # this step only: :attr:`mass` keeps the configured value
-            mass = self._check_mass(u[4])
+            mass = self._check_mass(values[4])
             inertia = self.config.inertia_for(mass)
+        else:
+            mass, inertia = self._mass, self._inertia
         x, status = self._backend.solve((phi, xdd, zdd, phidd, mass, inertia))
         self.last_status = status
         y = self._y
         y[:-1] = x
-        y[-1] = float(status)
+        y[-1] = status.value
         return y
 
     def reset(self) -> None:

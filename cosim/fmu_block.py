@@ -11,9 +11,10 @@ context manager).
 from __future__ import annotations
 
 import ctypes
+import functools
 import shutil
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from difflib import get_close_matches
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import numpy as np
 from fmpy import extract, read_model_description
 
 FMI_OK, FMI_WARNING = 0, 1
+_double = ctypes.c_double
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 
 
@@ -99,6 +101,7 @@ class FmuBlock:
         self._nvals_in = self._nvals(len(self.inputs))
         self._nvals_out = self._nvals(len(self.outputs))
         self._n_in, self._n_out = len(self.inputs), len(self.outputs)
+        self._unbind_hot_path()
 
     def _nvals(self, n: int) -> tuple[int, ...]:
         return (n,) if self.fmi_version == "3" else ()
@@ -158,8 +161,7 @@ class FmuBlock:
         f = fmu._functions  # raw ctypes functions: no per-call allocation
         self._set_real = f["fmi2SetReal"]
         self._get_real = f["fmi2GetReal"]
-        self._do_step = f["fmi2DoStep"]
-        self._step_tail: tuple[object, ...] = (1,)  # noSetFMUStatePriorCurrentPoint
+        self._bind_hot_path("fmi2SetReal", "fmi2GetReal", "fmi2DoStep", (1,))  # noSetFMUStatePriorCurrentPoint
         self._call("fmi2SetupExperiment", self._component, 0, 0.0, start_time, 0, 0.0)
         self._set_parameters()
         self._call("fmi2EnterInitializationMode", self._component)
@@ -184,14 +186,46 @@ class FmuBlock:
         f = fmu._functions
         self._set_real = f["fmi3SetFloat64"]
         self._get_real = f["fmi3GetFloat64"]
-        self._do_step = f["fmi3DoStep"]
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
         # noSetFMUStatePriorCurrentPoint, then fmi3DoStep's output arguments, referenced once.
-        self._step_tail = (True, *(ctypes.byref(f) for f in self._flags), ctypes.byref(self._last_time))
+        self._bind_hot_path("fmi3SetFloat64", "fmi3GetFloat64", "fmi3DoStep",
+                            (ctypes.c_bool(True), *(ctypes.byref(f) for f in self._flags),
+                             ctypes.byref(self._last_time)))
         self._call("fmi3EnterInitializationMode", self._component, False, 0.0, start_time, False, 0.0)
         self._set_parameters()
         self._call("fmi3ExitInitializationMode", self._component)
+
+    def _bind_hot_path(self, set_name: str, get_name: str, step_name: str, step_tail: tuple[object, ...]) -> None:
+        """The three per-step calls, with their constant arguments bound once as C values.
+
+        They go through function pointers of their own without ``argtypes``
+        (fmpy's keep theirs): ctypes then converts no argument per call, which
+        halves the cost of a call. Every argument is a ctypes value of the C
+        type (the two times are wrapped as ``c_double`` per call).
+        """
+        dll = self._fmu.dll
+
+        def raw(name: str) -> Callable[..., int]:
+            fn = dll[name]  # a new pointer: setting restype here leaves fmpy's untouched
+            fn.restype = ctypes.c_int
+            return fn
+
+        comp = ctypes.c_void_p(self._component)
+        size = ctypes.c_size_t
+        v3 = self.fmi_version == "3"  # FMI 3 get/set also take the number of values
+        n_in, n_out = (size(self._n_in),), (size(self._n_out),)
+        self._put = functools.partial(raw(set_name), comp, self._in_vr, *n_in, self._in_ptr, *(n_in if v3 else ()))
+        self._fetch = functools.partial(raw(get_name), comp, self._out_vr, *n_out, self._out_ptr,
+                                        *(n_out if v3 else ()))
+        self._advance = functools.partial(raw(step_name), comp)
+        self._step_tail = step_tail
+
+    def _unbind_hot_path(self) -> None:
+        self._put = self._fetch = self._advance = self._not_running
+
+    def _not_running(self, *args: object) -> int:
+        raise FmuError(f"{self.name}: expected an initialized FMU (call initialize() first)")
 
     def _fmi3_logger(self, env: object, status: int, category: bytes, message: bytes) -> None:
         self._logger(message)
@@ -215,20 +249,20 @@ class FmuBlock:
         """Set all wired inputs (ordered as :attr:`inputs`)."""
         if values is not self._in_val:
             self._in_val[:] = values
-        status = self._set_real(self._component, self._in_vr, self._n_in, self._in_ptr, *self._nvals_in)
+        status = self._put()
         if status > FMI_WARNING:
             self._raise("setReal(inputs)", status)
 
     def do_step(self, t: float, dt: float) -> None:
         """Advance the FMU from ``t`` to ``t + dt``."""
-        status = self._do_step(self._component, t, dt, *self._step_tail)
+        status = self._advance(_double(t), _double(dt), *self._step_tail)
         if status > FMI_WARNING:
             self._raise(f"doStep(t={t:.6g}, h={dt:.6g})", status)
         self.time = t + dt
 
     def get_outputs(self) -> np.ndarray:
         """All wired outputs (ordered as :attr:`outputs`); a reused buffer."""
-        status = self._get_real(self._component, self._out_vr, self._n_out, self._out_ptr, *self._nvals_out)
+        status = self._fetch()
         if status > FMI_WARNING:
             self._raise("getReal(outputs)", status)
         return self._out_val
@@ -271,6 +305,7 @@ class FmuBlock:
         """Terminate (if running) and free the instance; idempotent."""
         fmu, comp = self._fmu, self._component
         self._fmu = self._component = None
+        self._unbind_hot_path()  # the raw pointers die with the library
         if fmu is not None and comp is not None:
             term = "fmi2Terminate" if self.fmi_version == "2" else "fmi3Terminate"
             free = "fmi2FreeInstance" if self.fmi_version == "2" else "fmi3FreeInstance"

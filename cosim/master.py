@@ -211,6 +211,15 @@ class Master:
                     idx[g.dst_idx] = self._cols[g.source].start + g.src_idx
             self._in_cols[n] = idx
 
+    @staticmethod
+    def _input_buffer(block: Block | FmuBlock) -> np.ndarray:
+        """Where the master gathers a block's inputs: the block's own ``input_buffer`` if it offers one."""
+        n = len(block.inputs)
+        buf = getattr(block, "input_buffer", None)
+        if isinstance(buf, np.ndarray) and buf.shape == (n,) and buf.dtype == np.float64 and buf.flags.writeable:
+            return buf
+        return np.zeros(n)
+
     def run(
         self,
         stop_time: float,
@@ -240,12 +249,12 @@ class Master:
                 raise WiringError(f"{n}.initial_outputs(): expected shape {(width,)}, got {start.shape}")
             bus[self._cols[n]] = start
         # Per block, in order: (step, input columns, input buffer, first and last output column, every).
-        stages = [(self.blocks[n].step, self._in_cols[n], np.zeros(len(self._in_cols[n])),
+        stages = [(self.blocks[n].step, self._in_cols[n], self._input_buffer(self.blocks[n]),
                    self._cols[n].start, self._cols[n].stop, self.every.get(n, 1)) for n in self._order]
         plant, h = self.plant, self.step
         out_lo, out_hi = self._cols[plant.name].start, self._cols[plant.name].stop
         plant_cols = self._in_cols[plant.name]
-        plant_in = np.zeros(len(plant_cols))
+        plant_in = self._input_buffer(plant)
         get_outputs, set_inputs, do_step = plant.get_outputs, plant.set_inputs, plant.do_step
         message, completed, k, n_rows = "completed", True, 0, 0
         started = time.perf_counter()
