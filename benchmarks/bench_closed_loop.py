@@ -1,13 +1,22 @@
 """Real-time factor of the closed-loop paper scenario, and where the time goes.
 
 Runs the paper scenario (DSMC, 1 ms communication step, force distribution
-every step) and prints the real-time factor (median of repeats), the same with
-load estimation off (runs interleaved, so the ratio is fair on a shared machine), then the cost
-per communication step of each part, measured in the same process:
-the plant (set inputs + doStep + get outputs through fmpy), each Python
-block's step, and the master's own bookkeeping (the rest).
+every step, the divergence check of ``tentacle-cosim run``) and the same with
+load estimation (``paper-estimated``), and measures the cost per
+communication step of each part in the same process: the plant (set inputs +
+doStep + get outputs), each Python block's step on the inputs it saw in the
+run, the divergence check, and the master's own bookkeeping (the rest: the
+run's time per step minus the parts). Every measurement is repeated; the
+repeats are interleaved (run, run with estimation, parts; again ...) so that
+all of them see the same load on a shared machine, and the medians are
+printed, as wall time and as this process's CPU time (which other processes
+on the machine inflate less).
 
-    python benchmarks/bench_closed_loop.py [--repeats N] [--profile]
+    python benchmarks/bench_closed_loop.py [--repeats N] [--stop SECONDS] [--profile]
+
+The script uses only interfaces that older versions of the toolchain have too
+(``assemble``, ``Master.run``, the blocks' ``step``), so pointing
+``PYTHONPATH`` at an older checkout measures that one in the same session.
 """
 
 from __future__ import annotations
@@ -15,83 +24,127 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import os
 import pstats
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 
-from cosim.run import assemble, plant_fmu_path
+from cosim.run import assemble, divergence_check, plant_fmu_path
 from cosim.scenario import load
+
+
+def _timed(fn: Callable[[], object]) -> tuple[float, float, object]:
+    """(wall s, CPU s, result) of ``fn()``."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w0, time.process_time() - c0, out
+
+
+def _run(scn, fmu, stop: float):
+    asm = assemble(scn, fmu_path=fmu)
+    check = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))
+    wall, cpu, res = _timed(lambda: asm.master.run(stop, check=check))
+    if not res.completed:
+        raise RuntimeError(f"the benchmark run did not complete: {res.message}")
+    return wall, cpu, res, asm.master
+
+
+def _parts(master, res, n: int, max_drift: float) -> dict[str, tuple[float, float]]:
+    """(wall, CPU) per step of each part, replayed on the run's recorded signals."""
+    names, data = master.signal_names(), res.data
+    column = {c.target: 1 + names.index(c.source) for c in master.connections}
+    parts: dict[str, tuple[float, float]] = {}
+    plant = master.plant
+    plant.initialize(0.0)
+    u = data[:, [column[f"{plant.name}.{s}"] for s in plant.inputs]].copy()
+    h = master.step
+
+    def plant_loop() -> None:
+        for k in range(n):
+            plant.set_inputs(u[k])
+            plant.do_step(k * h, h)
+            plant.get_outputs()
+
+    try:
+        wall, cpu, _ = _timed(plant_loop)
+    finally:
+        plant.close()
+    parts["plant: set inputs + doStep + get outputs"] = (wall / n, cpu / n)
+    for name in master._order:
+        blk = master.blocks[name]
+        ub = data[:, [column[f"{name}.{s}"] for s in blk.inputs]].copy()
+        blk.reset()
+
+        def block_loop(blk=blk, ub=ub) -> None:
+            step = blk.step
+            for k in range(n):
+                step(k * h, ub[k])
+
+        wall, cpu, _ = _timed(block_loop)
+        parts[f"{name}.step"] = (wall / n, cpu / n)
+    check = divergence_check(master, max_drift)
+
+    def check_loop() -> None:
+        for k in range(n):
+            check(k, data[k])
+
+    wall, cpu, _ = _timed(check_loop)
+    parts["divergence check"] = (wall / n, cpu / n)
+    return parts
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="interleaved repeats (default 5; medians printed)")
+    ap.add_argument("--stop", type=float, default=None, help="simulated time (default: the paper's two cycles)")
     ap.add_argument("--profile", action="store_true", help="also print the top cProfile entries")
     args = ap.parse_args()
+    if args.repeats < 1:
+        ap.error(f"--repeats: expected >= 1, got {args.repeats}")
 
-    scn = load(overrides={"controller": {"compare_conventional": False}})
-    without = load(overrides={"controller": {"compare_conventional": False}, "load_estimation": {"enabled": False}})
-    fmu = plant_fmu_path(scn)
-    stop = float(scn.data["simulation"]["stop"])
-    walls: list[float] = []
-    walls_without: list[float] = []
-    for _ in range(args.repeats):  # interleaved, so both see the same machine load
-        for scenario, into in ((scn, walls), (without, walls_without)):
-            asm = assemble(scenario, fmu_path=fmu)
-            t0 = time.perf_counter()
-            res = asm.master.run(stop)
-            into.append(time.perf_counter() - t0)
-            assert res.completed, res.message
-    asm = assemble(scn, fmu_path=fmu)
-    res = asm.master.run(stop)
-    wall, wall_without = statistics.median(walls), statistics.median(walls_without)
-    n_steps = res.steps
-    print(f"closed-loop paper scenario: {stop:.3f} s simulated, {n_steps} steps of 1 ms")
-    print(f"  wall time (median of {args.repeats}): {wall:.3f} s  -> real-time factor {stop / wall:.1f}x "
-          f"({wall / n_steps * 1e6:.1f} us per communication step)")
-    print(f"  without load estimation: {wall_without:.3f} s -> {stop / wall_without:.1f}x; "
-          f"the estimator costs {100 * (wall / wall_without - 1):+.1f} % (interleaved runs)")
+    over = {"controller": {"compare_conventional": False}}
+    scenarios = {"paper": load("paper", over), "paper-estimated": load("paper-estimated", over)}
+    fmu = plant_fmu_path(scenarios["paper"])
+    stop = args.stop or float(scenarios["paper"].data["simulation"]["stop"])
+    max_drift = float(scenarios["paper"].data["metrics"]["max_drift"])
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in scenarios}
+    parts: dict[str, list[tuple[float, float]]] = {}
+    n_steps = 0
+    for _ in range(args.repeats):  # interleaved, so that every measurement sees the same machine load
+        for name, scn in scenarios.items():
+            wall, cpu, res, master = _run(scn, fmu, stop)
+            n_steps = res.steps
+            runs[name].append((wall / n_steps, cpu / n_steps))
+            if name == "paper":
+                for label, value in _parts(master, res, min(n_steps, 5000), max_drift).items():
+                    parts.setdefault(label, []).append(value)
 
-    # Cost of each part per communication step, on recorded inputs.
-    asm = assemble(scn, fmu_path=fmu)
-    m = asm.master
-    names = m.signal_names()
-    data = res.data
-    parts: dict[str, float] = {}
-    plant = m.plant
-    plant.initialize(0.0)
-    torques = data[:, [1 + names.index(f"controller.{s}") for s in plant.inputs]]
-    n = min(5000, n_steps)
-    t0 = time.perf_counter()
-    for k in range(n):
-        plant.set_inputs(torques[k])
-        plant.do_step(k * 1e-3, 1e-3)
-        plant.get_outputs()
-    parts["plant: setReal + doStep + getReal (fmpy)"] = (time.perf_counter() - t0) / n
-    plant.close()
-    for name in m._order:
-        blk = m.blocks[name]
-        cols = []
-        for s in blk.inputs:
-            src = next(c.source for c in m.connections if c.target == f"{name}.{s}")
-            cols.append(1 + names.index(src))
-        u = data[:, cols]
-        blk.reset()
-        t0 = time.perf_counter()
-        for k in range(n):
-            blk.step(k * 1e-3, u[k])
-        parts[f"{name}.step"] = (time.perf_counter() - t0) / n
-    per_step = wall / n_steps
-    parts["master: wiring, recording, checks (rest)"] = per_step - sum(parts.values())
-    print("  where the time goes (us per communication step):")
-    for label, sec in parts.items():
-        print(f"    {label:45s} {sec * 1e6:7.2f}  ({100 * sec / per_step:4.1f} %)")
+    def med(values: list[tuple[float, float]], i: int) -> float:
+        return statistics.median(v[i] for v in values)
+
+    print(f"closed-loop paper scenario: {stop:.3f} s simulated, {n_steps} steps of 1 ms, force distribution "
+          f"every step; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    print(f"  medians of {args.repeats} interleaved repeats; wall time, and this process's CPU time")
+    for name in scenarios:
+        wall, cpu = med(runs[name], 0), med(runs[name], 1)
+        print(f"  {name:16s} real-time factor {1e-3 / wall:6.1f}x ({wall * 1e6:5.1f} us per communication step), "
+              f"CPU: {1e-3 / cpu:6.1f}x ({cpu * 1e6:5.1f} us)")
+    per_step = (med(runs["paper"], 0), med(runs["paper"], 1))
+    print("  where the time goes in the paper scenario (us per communication step, wall / CPU):")
+    rest = list(per_step)
+    for label, values in parts.items():
+        wall, cpu = med(values, 0), med(values, 1)
+        rest = [rest[0] - wall, rest[1] - cpu]
+        print(f"    {label:45s} {wall * 1e6:6.2f} / {cpu * 1e6:6.2f}  ({100 * wall / per_step[0]:4.1f} %)")
+    print(f"    {'master: gathering, recording (the rest)':45s} {rest[0] * 1e6:6.2f} / {rest[1] * 1e6:6.2f}  "
+          f"({100 * rest[0] / per_step[0]:4.1f} %)")
 
     if args.profile:
         prof = cProfile.Profile()
-        asm = assemble(scn, fmu_path=fmu)
+        asm = assemble(scenarios["paper"], fmu_path=fmu)
         prof.enable()
         asm.master.run(min(stop, 5.0))
         prof.disable()

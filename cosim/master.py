@@ -249,7 +249,8 @@ class Master:
                 raise WiringError(f"{n}.initial_outputs(): expected shape {(width,)}, got {start.shape}")
             bus[self._cols[n]] = start
         # Per block, in order: (step, input columns, input buffer, first and last output column, every).
-        stages = [(self.blocks[n].step, self._in_cols[n], self._input_buffer(self.blocks[n]),
+        stages = [(self.blocks[n].step, self._in_cols[n] if len(self._in_cols[n]) else None,
+                   self._input_buffer(self.blocks[n]),
                    self._cols[n].start, self._cols[n].stop, self.every.get(n, 1)) for n in self._order]
         plant, h = self.plant, self.step
         out_lo, out_hi = self._cols[plant.name].start, self._cols[plant.name].stop
@@ -269,7 +270,8 @@ class Master:
                     prev[:] = bus
                 for step, cols, u, lo, hi, every in stages:
                     if every == 1 or k % every == 0:
-                        prev.take(cols, out=u, mode="clip")  # indices are in range: clip skips the bounds buffer
+                        if cols is not None:  # None: a block without inputs (the trajectory)
+                            prev.take(cols, out=u, mode="clip")  # indices are in range: clip skips a buffer
                         bus[lo:hi] = step(t, u)
                 row = data[k]
                 row[:] = bus
