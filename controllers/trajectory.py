@@ -1008,9 +1008,16 @@ def desired_joint_trajectory(
     idt = _IDX["dt"]
     if backend == "compiled":
         fast = compile_function(fns.ik_step)
+        t_in, q_in, p_in = (b.reshape(-1) for b in fast.input_buffers)
+        outs = tuple(b.reshape(-1) for b in fast.output_buffers)
 
         def call(t: float, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
-            return tuple(r.reshape(-1) for r in fast(t, q, p))
+            # straight into the C buffers (the caller copies what it keeps before the next call)
+            t_in[0] = t
+            q_in[:] = q
+            p_in[:] = p
+            fast.call()
+            return outs
     else:
 
         def call(t: float, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:

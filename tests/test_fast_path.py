@@ -209,3 +209,19 @@ def test_a_second_run_of_one_master_repeats_the_first(plant_fmu):
     first = master.run(0.1).data
     second = master.run(0.1).data
     assert np.array_equal(first, second)
+
+
+def test_desired_joint_trajectory_equals_stepping_the_compiled_function():
+    from controllers.trajectory import desired_joint_trajectory
+
+    cfg = assemble(load("paper", {"controller": {"compare_conventional": False}})).master.blocks[TRAJECTORY].config
+    dt = 2.0**-10  # exact in binary, so every span of ``times`` is dt exactly
+    times = np.arange(200) * dt
+    got = desired_joint_trajectory(cfg, times, max_step=dt)
+    step = _trajectory(TrajectoryBlock(cfg, dt=dt))
+    expected = np.array([step(t, np.zeros(0)) for t in times])
+    k, n = cfg.n_arms, cfg.n_segments
+    off = 9 + 2 * k  # object pose and derivatives, then the tips, then q_d
+    assert np.array_equal(got.q.reshape(len(times), -1), expected[:, off:off + k * n])
+    assert np.array_equal(got.pose, expected[:, 0:3])
+    assert np.ptp(got.q) > 0
