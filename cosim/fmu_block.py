@@ -81,10 +81,7 @@ class FmuBlock:
             self._check_name(n, "input", all_inputs)
         for n in self.outputs:
             self._check_name(n, "output", all_outputs)
-        self._parameters = dict(parameters or {})
-        for n in self._parameters:
-            self._check_name(n, "parameter", [v.name for v in self.description.modelVariables
-                                              if v.causality == "parameter"])
+        self.parameters = parameters or {}
         self._log: list[str] = []
         self._unzip = tempfile.mkdtemp(prefix="tentacle-fmu-")
         self._fmu = None
@@ -102,6 +99,20 @@ class FmuBlock:
         self._nvals_out = self._nvals(len(self.outputs))
         self._n_in, self._n_out = len(self.inputs), len(self.outputs)
         self._unbind_hot_path()
+
+    @property
+    def parameters(self) -> dict[str, float]:
+        """Start values set before initialization, by FMU parameter name (a copy)."""
+        return dict(self._parameters)
+
+    @parameters.setter
+    def parameters(self, values: Mapping[str, float]) -> None:
+        """Replace the start values; they apply from the next :meth:`initialize` (a new run)."""
+        names = [v.name for v in self.description.modelVariables if v.causality == "parameter"]
+        values = dict(values)
+        for n in values:
+            self._check_name(n, "parameter", names)
+        self._parameters = values
 
     def _nvals(self, n: int) -> tuple[int, ...]:
         return (n,) if self.fmi_version == "3" else ()

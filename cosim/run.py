@@ -202,12 +202,29 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
         "v1": float(gains.v1[j - 1, i - 1]), "v2": float(gains.v2[j - 1, i - 1]),
         "G_e": float(gains.G_e[j - 1, i - 1]), "G_de": float(gains.G_de[j - 1, i - 1]),
         "f_max": float(force_cfg.f_max),
-        "true_mass_kg": float(params.get("object.m", 1.0)),
+        "true_mass_kg": _true_mass(params),
         "nominal_mass_kg": float(force_cfg.mass),
         "load_estimation": configs.load is not None,
         "step_s": step, "fmu": str(path),
     }
     return Assembly(master, meta, float(sim["stop"]))
+
+
+def _true_mass(params: dict[str, float]) -> float:
+    return float(params.get("object.m", 1.0))
+
+
+def with_plant_parameters(asm: Assembly, scn: Scenario) -> Assembly:
+    """``asm`` made for ``scn``, a scenario that differs from the one it was built for in ``plant.parameters`` only.
+
+    The blocks and their wiring are kept (:meth:`Master.run` resets them at
+    the start of every run); the plant takes the new start values at its next
+    initialization. The caller vouches that the rest of the scenario is the
+    same (a sweep worker keys its loop on it).
+    """
+    params = plant_parameters(scn, block_configs(scn))
+    asm.master.plant.parameters = params
+    return Assembly(asm.master, {**asm.meta, "true_mass_kg": _true_mass(params)}, asm.stop)
 
 
 def plant_parameters(scn: Scenario, configs: BlockConfigs) -> dict[str, float]:

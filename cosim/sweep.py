@@ -702,6 +702,43 @@ def local_fmu(data: bytes, sha256: str, name: str) -> Path:
     return path
 
 
+def point_task(plan: SweepPlan, p: Point) -> dict[str, Any]:
+    """The task of :func:`run_point` for the point ``p`` of ``plan`` (plain data, sent to a worker)."""
+    return {"run": p.run, "point": p.point, "values": p.values, "scenario": p.scenario.data,
+            "source": p.scenario.source, "fmu_sha256": p.plant, "fmu_name": plan.plants[p.plant].path.name}
+
+
+#: This process's assembled loop: (key, assembly); see :func:`worker_loop`.
+_WORKER_LOOP: list[tuple[str, Any]] = []
+
+
+def _loop_key(scn: Scenario, path: Path) -> str:
+    """Everything an assembled loop depends on except the plant's start values (``plant.parameters``)."""
+    data = {**scn.data, "plant": {k: v for k, v in scn.data["plant"].items() if k != "parameters"}}
+    return content_hash(str(path), json.dumps(data, sort_keys=True, default=repr))
+
+
+def worker_loop(scn: Scenario, path: Path) -> Any:
+    """The assembled loop (blocks, wiring, plant) of ``scn``, kept from point to point in this process.
+
+    Points of a sweep over plant parameters (``object.m``, ``arm1.c[3]``)
+    differ only in the plant's start values: the loop built for the first
+    point is reused, with the new values (:func:`cosim.run.with_plant_parameters`);
+    ``Master.run`` resets the blocks and initializes the plant anew at the start of
+    every run, so a run does not see its predecessor. Any other difference
+    (a gain, the step, the controller) builds a new loop, which replaces the kept one.
+    """
+    from cosim.run import assemble, with_plant_parameters
+
+    key = _loop_key(scn, path)
+    if _WORKER_LOOP and _WORKER_LOOP[0][0] == key:
+        return with_plant_parameters(_WORKER_LOOP[0][1], scn)
+    _WORKER_LOOP.clear()  # the old loop goes before the new one is built (its plant holds a library)
+    asm = assemble(scn, fmu_path=path)
+    _WORKER_LOOP.append((key, asm))
+    return asm
+
+
 def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> dict[str, Any]:
     """Run one point of a sweep (on a worker) and return its row as plain data.
 
@@ -730,7 +767,7 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
         The FMU bytes do not match their hash (a corrupted transfer; retried too).
     """
     from cosim.metrics import summarize
-    from cosim.run import assemble, metric_spec, run_assembly
+    from cosim.run import metric_spec, run_assembly
 
     row: dict[str, Any] = {"run": task["run"], "point": task["point"], **task["values"],
                            "worker": f"{socket.gethostname()}:{os.getpid()}", "error": ""}
@@ -740,7 +777,7 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
     data["plant"]["fmu"] = str(path)
     scn = Scenario(data, task["source"])
     try:
-        asm = assemble(scn, fmu_path=path)
+        asm = worker_loop(scn, path)
         result = run_assembly(asm, scn, f"run {task['run']}", show_progress=False)
     except (OSError, MemoryError):
         raise
@@ -997,8 +1034,7 @@ def _execute(client: Any, plan: SweepPlan, pending: Sequence[Point], rows: dict[
         payloads = {sha: client.submit(_fmu_payload, p.data, key=f"tentacle-fmu-{sha[:16]}-{token}", pure=False)
                     for sha, p in plan.plants.items()}
         for i, p in enumerate(pending):
-            task = {"run": p.run, "point": p.point, "values": p.values, "scenario": p.scenario.data,
-                    "source": p.scenario.source, "fmu_sha256": p.plant, "fmu_name": plan.plants[p.plant].path.name}
+            task = point_task(plan, p)
             futures.append(client.submit(run_point, task, payloads[p.plant], keep_runs, retries=retries,
                                          key=f"tentacle-run-{p.run}-{p.point[:12]}-{token}", pure=False,
                                          priority=len(pending) - i))  # in run order, as far as it goes
