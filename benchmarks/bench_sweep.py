@@ -3,8 +3,9 @@
 Runs the paper's mass sweep (``object.m`` over 0.8..1.4 kg, full horizon, DSMC
 only) twice, in one invocation:
 
-1. sequentially, in this process: for every point the same work a sweep worker
-   does (assemble the blocks, run, summarize), one after another;
+1. sequentially, in this process: the points one after another through the
+   code a sweep worker runs (``run_point``: one assembled loop kept and reset
+   from point to point, run, summarize);
 2. as ``tentacle-cosim sweep`` does it: an embedded local Dask cluster of
    ``--workers`` processes (default 2), into a temporary directory.
 
@@ -15,7 +16,10 @@ now (a shared machine offers less than its CPU count), and checks that both
 give the same metrics. The FMU and the controllers' C come from the build
 cache (warmed before timing), so neither side compiles.
 
-    python benchmarks/bench_sweep.py [--points 13] [--workers 2] [--stop SECONDS] [--repeats 3]
+It also prints the median wall time of one run (the simulation alone) on
+each side: a loop slower inside a worker than in this process shows there.
+
+    python benchmarks/bench_sweep.py [--points 8] [--workers 2] [--stop SECONDS] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -52,32 +56,34 @@ def effective_cores(n: int) -> float:
 
 
 def sequential(plan) -> tuple[float, list[dict]]:
-    """Run the points of ``plan`` one after another in this process (what one worker does per point)."""
-    from cosim.metrics import summarize
-    from cosim.run import assemble, metric_spec, run_assembly
+    """Run the points of ``plan`` one after another in this process, as one worker runs them.
 
+    The same code as a sweep worker (:func:`cosim.sweep.run_point`, which keeps one
+    assembled loop and resets it from point to point), starting without a kept loop.
+    """
+    from cosim.sweep import point_task, release_worker_loop, run_point
+
+    release_worker_loop()
     rows = []
     started = time.perf_counter()
     for p in plan.points:
-        path = plan.plants[p.plant].path
-        asm = assemble(p.scenario, fmu_path=path)
-        res = run_assembly(asm, p.scenario, f"run {p.run}", show_progress=False)
-        if not res.completed:
-            raise RuntimeError(f"run {p.run} did not complete: {res.message}")
-        rows.append({**p.values, **summarize(res.names, res.data, metric_spec(asm.meta, p.scenario))})
+        row = run_point(point_task(plan, p), plan.plants[p.plant].data)
+        if row["status"] != "ok":
+            raise RuntimeError(f"run {p.run} did not complete: {row['error']}")
+        rows.append(row)
     return time.perf_counter() - started, rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--points", type=int, default=13, help="points of the mass grid (default 13)")
+    ap.add_argument("--points", type=int, default=8, help="points of the mass grid (default 8)")
     ap.add_argument("--workers", type=int, default=2, help="worker processes of the local cluster (default 2)")
     ap.add_argument("--stop", type=float, default=None, help="simulated time per run (default: the paper's)")
     ap.add_argument("--repeats", type=int, default=3, help="pairs of measurements (default 3; the median is kept)")
     args = ap.parse_args()
 
     from cosim.run import assemble
-    from cosim.sweep import plan_sweep, run_sweep
+    from cosim.sweep import METRICS, plan_sweep, run_sweep
 
     sets = ["controller.compare_conventional=false"] + ([f"simulation.stop={args.stop}"] if args.stop else [])
     plan = plan_sweep(None, [f"object.m=0.8:1.4:{args.points}"], sets)
@@ -87,7 +93,7 @@ def main() -> None:
     print(f"mass sweep: {len(plan.points)} points of {stop:.3f} s simulated (1 ms steps), DSMC only; "
           f"{os.cpu_count()} CPUs on this machine, load average {os.getloadavg()[0]:.2f}")
     print(f"  {'':>6} {'available':>9} {'sequential':>10} {'sweep':>7} {'start-up':>8} {'runs':>6} "
-          f"{'speed-up':>8} {'w/o start-up':>12}")
+          f"{'speed-up':>8} {'w/o start-up':>12} {'one run':>8} {'(worker)':>8}")
     results = []
     ideal = min(args.workers, os.cpu_count() or 1)
     for r in range(args.repeats):
@@ -100,20 +106,25 @@ def main() -> None:
         cores = min(before, effective_cores(args.workers))
         compute = report.wall_time_s - report.startup_s
         quiet = cores >= 0.85 * ideal
-        results.append((seq_wall / report.wall_time_s, seq_wall / compute, cores, quiet))
+        seq_run = statistics.median(row["wall_time_s"] for row in seq_rows)
+        sweep_run = statistics.median(row["wall_time_s"] for row in report.rows)
+        results.append((seq_wall / report.wall_time_s, seq_wall / compute, cores, quiet, seq_run, sweep_run))
         print(f"  {'#' + str(r + 1):>6} {cores:8.2f}x {seq_wall:9.2f}s {report.wall_time_s:6.2f}s "
-              f"{report.startup_s:7.2f}s {compute:5.2f}s {results[-1][0]:7.2f}x {results[-1][1]:11.2f}x"
-              + ("" if quiet else "  (machine shared: contended)"))
+              f"{report.startup_s:7.2f}s {compute:5.2f}s {results[-1][0]:7.2f}x {results[-1][1]:11.2f}x "
+              f"{seq_run:7.3f}s {sweep_run:7.3f}s" + ("" if quiet else "  (machine shared: contended)"))
         by_mass = {row["object.m"]: row for row in report.rows}
-        diff = max(abs(by_mass[row["object.m"]]["max_error_m"] - row["max_error_m"]) for row in seq_rows)
-        if diff > 1e-12:
-            raise RuntimeError(f"sweep and sequential runs differ: max_error_m by {diff:.3g} m")
-    quiet_pairs = [x for x in results if x[3]]
-    kept = quiet_pairs or results
-    med = [statistics.median(x[k] for x in kept) for k in range(3)]
-    which = f"the {len(kept)} uncontended pairs" if quiet_pairs else "all pairs (every one contended)"
-    print(f"  median speed-up with {args.workers} worker processes over {which}: {med[0]:.2f}x end to end, "
-          f"{med[1]:.2f}x without the cluster start-up; {med[2]:.2f}x available")
+        timing = {"wall_time_s", "real_time_factor"}
+        differ = sorted({k for row in seq_rows for k in METRICS if k not in timing
+                         and by_mass[row["object.m"]][k] != row[k]})
+        if differ:
+            raise RuntimeError(f"sweep and sequential runs differ in {', '.join(differ[:5])}")
+    for label, kept in (("all pairs", results), ("the uncontended pairs", [x for x in results if x[3]])):
+        if not kept or (label != "all pairs" and len(kept) == len(results)):
+            continue
+        med = [statistics.median(x[k] for x in kept) for k in (0, 1, 2, 4, 5)]
+        print(f"  median over {label} ({len(kept)}) with {args.workers} worker processes: {med[0]:.2f}x end to "
+              f"end, {med[1]:.2f}x without the cluster start-up; {med[2]:.2f}x available; one run "
+              f"{med[3]:.3f} s in this process, {med[4]:.3f} s in a worker")
     print("  (available: the throughput of that many concurrent CPU-bound processes against one, the lower of "
           "the measures just before and after the pair; below the CPU count when the machine is shared)")
 

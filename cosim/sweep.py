@@ -739,6 +739,11 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     return asm
 
 
+def release_worker_loop() -> None:
+    """Drop this process's kept loop (the next point builds a new one)."""
+    _WORKER_LOOP.clear()
+
+
 def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> dict[str, Any]:
     """Run one point of a sweep (on a worker) and return its row as plain data.
 
@@ -858,9 +863,14 @@ class _Cluster:
                 self.client.close()
                 raise
         else:
+            import dask
+
             n = workers or os.cpu_count() or 1
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+            # No statistical profiler in the workers: it samples the running task's stack every 10 ms,
+            # which slows a pure-Python loop like ours (measured 10-30 % of a run's CPU time).
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                            dashboard_address=None, silence_logs=logging.ERROR)
             try:
                 self.client = Client(self.cluster)
             except BaseException:
