@@ -966,7 +966,7 @@ class ForceDistribution(Block):
         self.last_status = status
         y = self._y
         y[:-1] = x
-        y[-1] = status.value
+        y[-1] = status  # an IntEnum: its code
         return y
 
     def reset(self) -> None:

@@ -22,7 +22,6 @@ import numpy as np
 from fmpy import extract, read_model_description
 
 FMI_OK, FMI_WARNING = 0, 1
-_double = ctypes.c_double
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 
 
@@ -213,7 +212,7 @@ class FmuBlock:
         They go through function pointers of their own without ``argtypes``
         (fmpy's keep theirs): ctypes then converts no argument per call, which
         halves the cost of a call. Every argument is a ctypes value of the C
-        type (the two times are wrapped as ``c_double`` per call).
+        type (the two times go through two preallocated ``c_double``).
         """
         dll = self._fmu.dll
 
@@ -230,6 +229,7 @@ class FmuBlock:
         self._fetch = functools.partial(raw(get_name), comp, self._out_vr, *n_out, self._out_ptr,
                                         *(n_out if v3 else ()))
         self._advance = functools.partial(raw(step_name), comp)
+        self._t, self._dt = ctypes.c_double(), ctypes.c_double()
         self._step_tail = step_tail
 
     def _unbind_hot_path(self) -> None:
@@ -266,7 +266,8 @@ class FmuBlock:
 
     def do_step(self, t: float, dt: float) -> None:
         """Advance the FMU from ``t`` to ``t + dt``."""
-        status = self._advance(_double(t), _double(dt), *self._step_tail)
+        self._t.value, self._dt.value = t, dt  # preallocated C doubles: no objects per step
+        status = self._advance(self._t, self._dt, *self._step_tail)
         if status > FMI_WARNING:
             self._raise(f"doStep(t={t:.6g}, h={dt:.6g})", status)
         self.time = t + dt
