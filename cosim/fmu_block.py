@@ -93,9 +93,6 @@ class FmuBlock:
         self._in_ptr = self._in_val.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._out_ptr = self._out_val.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self.dt: float | None = None
-        # FMI 3 get/set take the number of values as a 5th argument; FMI 2 does not.
-        self._nvals_in = self._nvals(len(self.inputs))
-        self._nvals_out = self._nvals(len(self.outputs))
         self._n_in, self._n_out = len(self.inputs), len(self.outputs)
         self._unbind_hot_path()
 
@@ -210,9 +207,10 @@ class FmuBlock:
         """The three per-step calls, with their constant arguments bound once as C values.
 
         They go through function pointers of their own without ``argtypes``
-        (fmpy's keep theirs): ctypes then converts no argument per call, which
-        halves the cost of a call. Every argument is a ctypes value of the C
-        type (the two times go through two preallocated ``c_double``).
+        (fmpy's keep theirs): ctypes then converts no argument per call (that
+        conversion cost about 0.7 us per call, measured on a compiled controller
+        function). Every argument is a ctypes value of the C type (the two times
+        go through two preallocated ``c_double``).
         """
         dll = self._fmu.dll
 

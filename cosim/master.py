@@ -18,6 +18,16 @@ block defines them).
 
 A block with ``every = N`` runs only at every N-th communication point and
 holds its outputs in between (multi-rate control).
+
+Per step
+--------
+The wiring is turned into index arrays once (:meth:`Master._layout`): every
+signal has a column in one float row, the *bus* (time, the plant's outputs,
+the blocks' outputs in dependency order: the recorded row), and every input
+of a block is a column of it. A communication step is then one ``take`` per
+block into its input buffer (the block's own ``input_buffer`` when it offers
+one), one slice assignment of its outputs, one copy of the bus into the
+table, and the three FMI calls: no dictionaries and no allocation of arrays.
 """
 
 from __future__ import annotations
