@@ -247,7 +247,7 @@ class Master:
         if n_steps < 1:
             raise WiringError(f"stop_time: expected > start_time + step, got {stop_time!r}")
         names = self.signal_names()
-        data = np.full((n_steps + 1, self._width), np.nan)
+        data = np.empty((n_steps + 1, self._width))  # every returned row is written in full (rows[:n_rows])
         bus = np.zeros(self._width)  # this communication point's values (the row being recorded)
         jacobi = self.ordering == "jacobi"
         prev = np.zeros(self._width) if jacobi else bus  # what the blocks read: the bus, or its copy (Jacobi)
