@@ -523,6 +523,7 @@ class _ArmLawController(Block):
             u_buf, p_buf = self._fast.input_buffers
             p_buf[:, 0] = self._parameters()
             self._u_buf = u_buf[:, 0]
+            self.input_buffer = self._u_buf  # the master gathers the inputs straight into the C input
             self._y_buf = self._fast.output_buffers[0][:, 0]
             self._call = self._fast.call
 
@@ -558,7 +559,8 @@ class _ArmLawController(Block):
             return self._reference(u)
         if len(u) != self._n_in:
             raise SignalError(f"{self.name}: expected {self._n_in} inputs, got {len(u)}")
-        self._u_buf[:] = u
+        if u is not self._u_buf:
+            self._u_buf[:] = u
         self._call()
         return self._y_buf
 

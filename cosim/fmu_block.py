@@ -11,9 +11,10 @@ context manager).
 from __future__ import annotations
 
 import ctypes
+import functools
 import shutil
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from difflib import get_close_matches
 from pathlib import Path
 
@@ -79,10 +80,7 @@ class FmuBlock:
             self._check_name(n, "input", all_inputs)
         for n in self.outputs:
             self._check_name(n, "output", all_outputs)
-        self._parameters = dict(parameters or {})
-        for n in self._parameters:
-            self._check_name(n, "parameter", [v.name for v in self.description.modelVariables
-                                              if v.causality == "parameter"])
+        self.parameters = parameters or {}
         self._log: list[str] = []
         self._unzip = tempfile.mkdtemp(prefix="tentacle-fmu-")
         self._fmu = None
@@ -95,9 +93,22 @@ class FmuBlock:
         self._in_ptr = self._in_val.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._out_ptr = self._out_val.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self.dt: float | None = None
-        # FMI 3 get/set take the number of values as a 5th argument; FMI 2 does not.
-        self._nvals_in = self._nvals(len(self.inputs))
-        self._nvals_out = self._nvals(len(self.outputs))
+        self._n_in, self._n_out = len(self.inputs), len(self.outputs)
+        self._unbind_hot_path()
+
+    @property
+    def parameters(self) -> dict[str, float]:
+        """Start values set before initialization, by FMU parameter name (a copy)."""
+        return dict(self._parameters)
+
+    @parameters.setter
+    def parameters(self, values: Mapping[str, float]) -> None:
+        """Replace the start values; they apply from the next :meth:`initialize` (a new run)."""
+        names = [v.name for v in self.description.modelVariables if v.causality == "parameter"]
+        values = dict(values)
+        for n in values:
+            self._check_name(n, "parameter", names)
+        self._parameters = values
 
     def _nvals(self, n: int) -> tuple[int, ...]:
         return (n,) if self.fmi_version == "3" else ()
@@ -157,7 +168,7 @@ class FmuBlock:
         f = fmu._functions  # raw ctypes functions: no per-call allocation
         self._set_real = f["fmi2SetReal"]
         self._get_real = f["fmi2GetReal"]
-        self._do_step = f["fmi2DoStep"]
+        self._bind_hot_path("fmi2SetReal", "fmi2GetReal", "fmi2DoStep", (1,))  # noSetFMUStatePriorCurrentPoint
         self._call("fmi2SetupExperiment", self._component, 0, 0.0, start_time, 0, 0.0)
         self._set_parameters()
         self._call("fmi2EnterInitializationMode", self._component)
@@ -182,14 +193,48 @@ class FmuBlock:
         f = fmu._functions
         self._set_real = f["fmi3SetFloat64"]
         self._get_real = f["fmi3GetFloat64"]
-        self._do_step3 = f["fmi3DoStep"]
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
-        # fmi3DoStep's output arguments, referenced once rather than on every step.
-        self._step_outputs = (*(ctypes.byref(f) for f in self._flags), ctypes.byref(self._last_time))
+        # noSetFMUStatePriorCurrentPoint, then fmi3DoStep's output arguments, referenced once.
+        self._bind_hot_path("fmi3SetFloat64", "fmi3GetFloat64", "fmi3DoStep",
+                            (ctypes.c_bool(True), *(ctypes.byref(f) for f in self._flags),
+                             ctypes.byref(self._last_time)))
         self._call("fmi3EnterInitializationMode", self._component, False, 0.0, start_time, False, 0.0)
         self._set_parameters()
         self._call("fmi3ExitInitializationMode", self._component)
+
+    def _bind_hot_path(self, set_name: str, get_name: str, step_name: str, step_tail: tuple[object, ...]) -> None:
+        """The three per-step calls, with their constant arguments bound once as C values.
+
+        They go through function pointers of their own without ``argtypes``
+        (fmpy's keep theirs): ctypes then converts no argument per call (that
+        conversion cost about 0.7 us per call, measured on a compiled controller
+        function). Every argument is a ctypes value of the C type (the two times
+        go through two preallocated ``c_double``).
+        """
+        dll = self._fmu.dll
+
+        def raw(name: str) -> Callable[..., int]:
+            fn = dll[name]  # a new pointer: setting restype here leaves fmpy's untouched
+            fn.restype = ctypes.c_int
+            return fn
+
+        comp = ctypes.c_void_p(self._component)
+        size = ctypes.c_size_t
+        v3 = self.fmi_version == "3"  # FMI 3 get/set also take the number of values
+        n_in, n_out = (size(self._n_in),), (size(self._n_out),)
+        self._put = functools.partial(raw(set_name), comp, self._in_vr, *n_in, self._in_ptr, *(n_in if v3 else ()))
+        self._fetch = functools.partial(raw(get_name), comp, self._out_vr, *n_out, self._out_ptr,
+                                        *(n_out if v3 else ()))
+        self._advance = functools.partial(raw(step_name), comp)
+        self._t, self._dt = ctypes.c_double(), ctypes.c_double()
+        self._step_tail = step_tail
+
+    def _unbind_hot_path(self) -> None:
+        self._put = self._fetch = self._advance = self._not_running
+
+    def _not_running(self, *args: object) -> int:
+        raise FmuError(f"{self.name}: expected an initialized FMU (call initialize() first)")
 
     def _fmi3_logger(self, env: object, status: int, category: bytes, message: bytes) -> None:
         self._logger(message)
@@ -204,26 +249,30 @@ class FmuBlock:
             self.set(list(self._parameters), list(self._parameters.values()))
 
     # -- stepping (hot path) ---------------------------------------------------
+    @property
+    def input_buffer(self) -> np.ndarray:
+        """The array :meth:`set_inputs` hands to the FMU: fill it in place and pass it to skip a copy."""
+        return self._in_val
+
     def set_inputs(self, values: np.ndarray) -> None:
         """Set all wired inputs (ordered as :attr:`inputs`)."""
-        self._in_val[:] = values
-        status = self._set_real(self._component, self._in_vr, len(self.inputs), self._in_ptr, *self._nvals_in)
+        if values is not self._in_val:
+            self._in_val[:] = values
+        status = self._put()
         if status > FMI_WARNING:
             self._raise("setReal(inputs)", status)
 
     def do_step(self, t: float, dt: float) -> None:
         """Advance the FMU from ``t`` to ``t + dt``."""
-        if self.fmi_version == "2":
-            status = self._do_step(self._component, t, dt, 1)
-        else:
-            status = self._do_step3(self._component, t, dt, True, *self._step_outputs)
+        self._t.value, self._dt.value = t, dt  # preallocated C doubles: no objects per step
+        status = self._advance(self._t, self._dt, *self._step_tail)
         if status > FMI_WARNING:
             self._raise(f"doStep(t={t:.6g}, h={dt:.6g})", status)
         self.time = t + dt
 
     def get_outputs(self) -> np.ndarray:
         """All wired outputs (ordered as :attr:`outputs`); a reused buffer."""
-        status = self._get_real(self._component, self._out_vr, len(self.outputs), self._out_ptr, *self._nvals_out)
+        status = self._fetch()
         if status > FMI_WARNING:
             self._raise("getReal(outputs)", status)
         return self._out_val
@@ -266,6 +315,7 @@ class FmuBlock:
         """Terminate (if running) and free the instance; idempotent."""
         fmu, comp = self._fmu, self._component
         self._fmu = self._component = None
+        self._unbind_hot_path()  # the raw pointers die with the library
         if fmu is not None and comp is not None:
             term = "fmi2Terminate" if self.fmi_version == "2" else "fmi3Terminate"
             free = "fmi2FreeInstance" if self.fmi_version == "2" else "fmi3FreeInstance"
