@@ -219,15 +219,14 @@ def chain_points(q: np.ndarray, base: np.ndarray, delta: float) -> np.ndarray:
     return np.asarray(base, dtype=float)[..., None, :] + np.cumsum(np.concatenate([zero, steps], -2), axis=-2)
 
 
-def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    denom = np.maximum(np.sum(ab * ab, -1), 1e-300)
-    s = np.clip(np.sum((p - a) * ab, -1) / denom, 0.0, 1.0)
-    return np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
-
-
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+def _point_segment_sq(px: np.ndarray, pz: np.ndarray, ax: np.ndarray, az: np.ndarray, dx: np.ndarray,
+                      dz: np.ndarray, dd: np.ndarray) -> np.ndarray:
+    """Squared distance from points ``p`` to segments ``a + s d``, ``s`` in [0, 1] (``dd = |d|^2``), by components."""
+    wx, wz = px - ax, pz - az
+    s = np.clip((wx * dx + wz * dz) / np.maximum(dd, 1e-300), 0.0, 1.0)
+    wx -= s * dx
+    wz -= s * dz
+    return wx * wx + wz * wz
 
 
 def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
@@ -236,12 +235,23 @@ def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     0 where they intersect (a proper crossing, by the signs of the four
     orientation tests); otherwise the least of the four point-to-segment distances.
     """
-    d1, d2 = _cross(a1 - a0, b0 - a0), _cross(a1 - a0, b1 - a0)
-    d3, d4 = _cross(b1 - b0, a0 - b0), _cross(b1 - b0, a1 - b0)
+    a0x, a0z, b0x, b0z = a0[..., 0], a0[..., 1], b0[..., 0], b0[..., 1]
+    ux, uz = a1[..., 0] - a0x, a1[..., 1] - a0z
+    vx, vz = b1[..., 0] - b0x, b1[..., 1] - b0z
+    wx, wz = b0x - a0x, b0z - a0z
+    # Orientation tests: b0, b1 against the line of a; a0, a1 against the line of b.
+    d1 = ux * wz - uz * wx
+    d2 = ux * (wz + vz) - uz * (wx + vx)
+    d3 = vx * wz - vz * wx  # cross(v, b0 - a0) = -cross(v, a0 - b0)
+    d4 = d3 + (ux * vz - uz * vx)  # cross(v, b0 - a1) = -cross(v, a1 - b0)
     crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
-    ends = np.minimum(np.minimum(_point_segment(a0, b0, b1), _point_segment(a1, b0, b1)),
-                      np.minimum(_point_segment(b0, a0, a1), _point_segment(b1, a0, a1)))
-    return np.where(crossing, 0.0, ends)
+    uu, vv = ux * ux + uz * uz, vx * vx + vz * vz
+    a1x, a1z, b1x, b1z = a0x + ux, a0z + uz, b0x + vx, b0z + vz
+    best = _point_segment_sq(a0x, a0z, b0x, b0z, vx, vz, vv)
+    np.minimum(best, _point_segment_sq(a1x, a1z, b0x, b0z, vx, vz, vv), out=best)
+    np.minimum(best, _point_segment_sq(b0x, b0z, a0x, a0z, ux, uz, uu), out=best)
+    np.minimum(best, _point_segment_sq(b1x, b1z, a0x, a0z, ux, uz, uu), out=best)
+    return np.where(crossing, 0.0, np.sqrt(best))
 
 
 def self_clearance(q: np.ndarray, base: np.ndarray, delta: float) -> np.ndarray:
