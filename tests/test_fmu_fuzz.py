@@ -6,7 +6,8 @@ float-cast-overflow) and LeakSanitizer, ``-fno-sanitize-recover=all``, and drive
 sequence, a hang timeout, and a minimal reproducer printed for every failure. Both FMI versions, Co-Simulation
 and Model Exchange (chosen per instance inside the sequences), both arm models.
 
-``TENTACLE_FUZZ_SEQUENCES`` sets the number of sequences per configuration (default 5000, the CI share);
+``TENTACLE_FUZZ_SEQUENCES`` sets the number of sequences per configuration (default 5000, the CI share),
+``TENTACLE_SANITIZE_ALL=1`` runs every FMI test case on the sanitizer builds (CI: a subset);
 ``python tests/fuzz/sanitize.py`` runs longer campaigns and measures gcov coverage.
 """
 
@@ -29,6 +30,13 @@ def _sequences() -> int:
     if not raw.isdigit() or int(raw) < 1:
         raise ValueError(f"TENTACLE_FUZZ_SEQUENCES: expected a positive integer, got {raw!r}")
     return int(raw)
+
+
+def _all_cases() -> bool:
+    raw = os.environ.get("TENTACLE_SANITIZE_ALL", "0")
+    if raw not in ("0", "1"):
+        raise ValueError(f"TENTACLE_SANITIZE_ALL: expected 0 or 1, got {raw!r}")
+    return raw == "1"
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +99,12 @@ def test_fmi_test_cases_pass_on_sanitizer_builds(sanitizer_work):
 
     root = Path(__file__).resolve().parents[1]
     env = sanitized_pytest_env(sanitizer_work, sanitizer_work / "cache")
+    # fmpy's cmake rebuilds from sources use their own flags: nothing to sanitize there. The CI share
+    # leaves out the distributed-arm cases (one sanitizer build less per FMI version; the fuzzer covers
+    # that model) and the 15.7 s drift run; TENTACLE_SANITIZE_ALL=1 runs them all.
+    select = "not rebuild" if _all_cases() else "not rebuild and not distributed and not drift"
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "sanitized_build", "-p", "no:cacheprovider",
-                           # fmpy's cmake rebuilds from sources use their own flags: nothing to sanitize there
-                           "-k", "not rebuild", *FMI_TEST_FILES],
+                           "-k", select, *FMI_TEST_FILES],
                           cwd=root, env=env, capture_output=True, text=True, timeout=1500)
     tail = (proc.stdout + proc.stderr)[-6000:]
     assert proc.returncode == 0, tail

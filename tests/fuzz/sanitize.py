@@ -12,6 +12,7 @@ are compiled together with the fuzzer, with ``SANITIZE_FLAGS`` (or ``COVERAGE_FL
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import re
 import shutil
@@ -78,6 +79,14 @@ def build_fuzzer(fmu: Path, fmi: str, work: Path, flags: tuple[str, ...] = SANIT
     for name, strict in (("model_functions.c", False), ("model_data.c", True), ("core.c", True),
                          (f"fmi{fmi}_wrapper.c", True)):
         obj = work / (name[:-2] + ".o")
+        if name == "model_functions.c":  # the same for both FMI versions of a model: compiled once
+            key = hashlib.sha256((src / name).read_bytes() + repr(flags).encode()).hexdigest()[:16]
+            shared = work.parent / f"model_functions-{key}.o"
+            if not shared.exists():
+                _run([*base, "-c", str(src / name), "-o", str(obj)])
+                os.replace(obj, shared)
+            objects.append(str(shared))
+            continue
         _run([*base, *(STRICT_FLAGS if strict else ()), "-c", str(src / name), "-o", str(obj)])
         objects.append(str(obj))
     fuzz_obj = work / "fmu_fuzz.o"
