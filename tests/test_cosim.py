@@ -136,7 +136,7 @@ def test_initial_outputs_are_read_after_reset_and_checked(small_assembly):
         ({"plant": {"arm_model": "heavy"}}, r"plant\.arm_model: expected 'lightweight' or 'distributed'"),
         ({"plant": {"fmu": "/nonexistent/plant.fmu"}}, r"plant\.fmu: expected an existing \.fmu file"),
         ({"plant": {"parameters": {"object.m": "heavy"}}}, r"plant\.parameters\.object\.m: expected a finite"),
-        ({"controller": {"type": "pid"}}, r"controller\.type: expected 'dsmc' or 'conventional'"),
+        ({"controller": {"type": "pid"}}, r"controller\.type: expected 'dsmc', 'conventional' or a block class"),
         ({"output": {"animation": 1}}, r"output\.animation: expected true or false"),
         ({"sweep": {}}, r"sweep: unknown section"),
         ({"load_estimation": {"enabled": "yes"}}, r"load_estimation\.enabled: expected true or false"),
