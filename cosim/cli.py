@@ -29,9 +29,14 @@ def int_option(name: str, low: int, high: int | None = None):
 
 
 def _cmd_build_fmu(args: argparse.Namespace) -> int:
+    if args.output and Path(args.output).is_dir():
+        raise CliError(f"-o {args.output}: expected a file path for the FMU, got a directory "
+                       f"(e.g. -o {Path(args.output) / 'plant.fmu'})")
     from fmu_plant.build import build_fmu
+    from fmu_plant.cache import check_writable
     from fmu_plant.model import ModelSpec
 
+    check_writable()
     spec = ModelSpec(n_arms=args.arms, n_segments=args.segments, arm_model=args.arm_model)
     if not args.quiet:
         print(f"building FMI {args.fmi} plant: {spec.n_arms} x {spec.n_segments} {spec.arm_model} ...",
@@ -50,14 +55,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    b = sub.add_parser("build-fmu", help="build the plant FMU (cached by content)", allow_abbrev=False)
+    b = sub.add_parser(
+        "build-fmu", help="build the plant FMU (cached by content)", allow_abbrev=False,
+        description="Build the tentacle-plus-object plant as an FMU (Co-Simulation and Model Exchange) in the "
+                    "build cache ($TENTACLE_COSIM_CACHE) and print its path; -o copies it to FILE. A corrupt "
+                    "cache entry is reported and rebuilt.",
+        epilog="exit status: 0 built or taken from the cache, 2 a bad option or a build error, "
+               "130 interrupted (SIGINT/SIGTERM).")
     b.add_argument("--fmi", choices=["2", "3"], default="2", help="FMI version (default 2)")
     b.add_argument("--arm-model", choices=["lightweight", "distributed"], default="lightweight",
                    help="arm model: the paper's approximate model (10) or the distributed-mass model (1)")
     b.add_argument("--arms", type=int_option("--arms", 1, 4), default=2, help="number of arms, 1..4")
     b.add_argument("--segments", type=int_option("--segments", 1, 50), default=7,
                    help="elements per arm, 1..50")
-    b.add_argument("-o", "--output", help="copy the FMU to this path")
+    b.add_argument("-o", "--output", metavar="FILE", help="copy the FMU to this file path")
     b.add_argument("--force", action="store_true", help="rebuild even if cached")
     b.add_argument("-q", "--quiet", action="store_true")
     b.set_defaults(func=_cmd_build_fmu)
@@ -74,12 +85,22 @@ def _add_later_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    from cosim.interrupt import EXIT_INTERRUPTED, terminate_as_interrupt
+
+    terminate_as_interrupt()  # SIGTERM, like SIGINT, ends with one line and status 130
+    command = "COMMAND"
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = args.command
         return int(args.func(args) or 0)
+    except KeyboardInterrupt as exc:
+        signame = getattr(exc, "signame", "SIGINT")
+        detail = getattr(exc, "message", "") or "stopped"
+        print(f"\ntentacle-cosim {command}: interrupted by {signame}: {detail}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ValueError, TypeError, RuntimeError, OSError) as exc:
-        print(f"tentacle-cosim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"tentacle-cosim {command}: error: {exc}", file=sys.stderr)
         return 2
 
 

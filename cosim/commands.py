@@ -9,6 +9,7 @@ from pathlib import Path
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from cosim.interrupt import EXIT_INTERRUPTED, StopRequest
     from cosim.run import run_scenario
     from cosim.scenario import load, parse_set
 
@@ -19,7 +20,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         overrides.setdefault("controller", {})["type"] = args.controller
     scn = load(args.scenario, overrides)  # every error is raised here, before anything runs
     out = Path(args.out)
-    summary = run_scenario(scn, out, show_progress=not args.quiet, figures=not args.no_figures)
+    with StopRequest() as stop:
+        summary = run_scenario(scn, out, show_progress=not args.quiet, figures=not args.no_figures, stop=stop)
+    if summary.get("interrupted"):
+        print(f"tentacle-cosim run: interrupted by {summary.get('interrupted_by')}: {summary.get('interruption')}; "
+              f"what was recorded is in {out}/ (summary.json: \"interrupted\": true)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     keys = ["rms_error_cycle1_m", "rms_error_cycle2_m", "max_abs_force_N", "max_constraint_drift_m",
             "reach_time_dsmc_s", "reach_time_conventional_s", "real_time_factor"]
     shown = {k: summary.get(k) for k in keys if k in summary}
@@ -33,16 +39,47 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from cosim.figures import render_all
+    from cosim.interrupt import Interrupted
+    from cosim.outdir import DirectoryLock, check_run, read_manifest, remove_temporaries, write_manifest
 
-    paths = render_all(Path(args.directory), with_animation=not args.no_animation)
+    directory = Path(args.directory)
+    if not (directory / "results.csv").is_file():
+        raise FileNotFoundError(f"{directory}: expected a directory written by 'tentacle-cosim run' "
+                                "(with results.csv), found none")
+    manifest = read_manifest(directory)
+    if manifest is not None:
+        check_run(directory, derived=FIGURES)
+    lock = DirectoryLock(directory.absolute())
+    lock.acquire(str(directory))
+    try:
+        paths = render_all(directory, with_animation=not args.no_animation)
+        if manifest is not None:
+            write_manifest(directory, manifest.get("run_id", ""))
+    except Interrupted:
+        remove_temporaries(directory)
+        raise
+    finally:
+        lock.release()
     for p in paths:
         print(p)
     return 0
 
 
+#: What ``plot`` renders into a run directory (may differ from the manifest: plot rewrites them).
+FIGURES = ("figures/", "animation.gif")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``run``, ``plot`` and the commands of the analysis and sweep modules to ``sub``."""
-    r = sub.add_parser("run", help="run a scenario (default: the paper scenario)", allow_abbrev=False)
+    r = sub.add_parser(
+        "run", help="run a scenario (default: the paper scenario)", allow_abbrev=False,
+        description="Run a scenario (default: the paper scenario) with its conventional baseline and write "
+                    "results.csv, summary.json, scenario.toml, figures and a manifest.json into --out. The run "
+                    "is written beside --out and renamed into place when complete; an earlier run there is "
+                    "replaced as a whole, a directory holding other files is refused. Ctrl-C (SIGINT) or "
+                    "SIGTERM stops at the next communication step and saves what was recorded.",
+        epilog="exit status: 0 completed, 1 the run diverged (what was recorded is saved), 2 bad input (nothing "
+               "written), 130 interrupted (what was recorded is saved, \"interrupted\": true).")
     r.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in paper scenario)")
     r.add_argument("--out", default="results", help="output directory (default: ./results)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -53,7 +90,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("plot", help="render the figures again from a saved run", allow_abbrev=False)
+    p = sub.add_parser(
+        "plot", help="render the figures again from a saved run", allow_abbrev=False,
+        description="Render the figures (and the animation) of a directory written by 'tentacle-cosim run' "
+                    "again from its results. A directory whose files are not those its manifest.json lists "
+                    "(files from different runs) is refused.",
+        epilog="exit status: 0 rendered, 2 not a run directory or files from different runs, 130 interrupted.")
     p.add_argument("directory", help="a directory written by 'tentacle-cosim run'")
     p.add_argument("--no-animation", action="store_true")
     p.set_defaults(func=_cmd_plot)

@@ -16,6 +16,7 @@ import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from difflib import get_close_matches
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -30,6 +31,26 @@ class FmuError(RuntimeError):
 
 class FmuSignalError(ValueError):
     """A variable name does not exist in the FMU (or has the wrong causality)."""
+
+
+def read_description(path: str | Path) -> Any:
+    """The model description of the FMU at ``path``.
+
+    Raises
+    ------
+    FileNotFoundError
+        No file at ``path``.
+    FmuSignalError
+        The file is not a valid FMU (not a zip archive, no or a broken ``modelDescription.xml``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"FMU: expected an existing .fmu file, got {str(path)!r}")
+    try:
+        return read_model_description(str(path))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises zipfile, lxml, KeyError and bare Exception errors here
+        raise FmuSignalError(f"FMU {path}: not a valid FMU ({type(exc).__name__}: {exc}); expected a zip "
+                             "archive holding a modelDescription.xml") from None
 
 
 def _suggest(name: str, candidates: Iterable[str]) -> str:
@@ -61,10 +82,8 @@ class FmuBlock:
         parameters: Mapping[str, float] | None = None,
     ) -> None:
         self.path = Path(path)
-        if not self.path.is_file():
-            raise FileNotFoundError(f"FMU: expected an existing .fmu file, got {str(self.path)!r}")
         self.name = name
-        self.description = read_model_description(str(self.path))
+        self.description = read_description(self.path)
         if self.description.coSimulation is None:
             raise FmuSignalError(f"{self.path.name}: expected a Co-Simulation FMU")
         self.fmi_version = self.description.fmiVersion.split(".")[0]

@@ -24,9 +24,7 @@ def write_atomic(path: Path, data: str | bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are meant to be shared
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are meant to be shared
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)
@@ -55,14 +53,40 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
+#: Rows formatted at a time by :func:`write_results_csv`: the text of one chunk is what it adds to memory.
+CSV_CHUNK_ROWS = 4096
+
+
 def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str], data: np.ndarray) -> None:
-    """Write ``results.csv`` (time first) and ``results.units.json``."""
-    buf = io.StringIO()
-    writer = csv.writer(buf, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n")
-    writer.writerow(["time", *names])
-    np.savetxt(buf, data, delimiter=",", fmt="%.17g")
-    write_atomic(Path(directory) / "results.csv", buf.getvalue())
+    """Write ``results.csv`` (time first) and ``results.units.json``.
+
+    The table is formatted in chunks of :data:`CSV_CHUNK_ROWS` rows straight into a
+    temporary file that is renamed into place, so writing adds the text of one chunk
+    to memory, not the text of the whole table.
+    """
+    path = Path(directory) / "results.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.chmod(tmp, 0o666 & ~_umask())
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            header = io.StringIO()
+            csv.writer(header, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n").writerow(["time", *names])
+            f.write(header.getvalue())
+            for start in range(0, len(data), CSV_CHUNK_ROWS):
+                np.savetxt(f, data[start:start + CSV_CHUNK_ROWS], delimiter=",", fmt="%.17g")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
     write_json(Path(directory) / "results.units.json", {"time": "s", **dict(zip(names, units, strict=True))})
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def read_results_csv(directory: Path) -> tuple[list[str], np.ndarray]:

@@ -7,6 +7,7 @@ Data path: scenario -> plant FMU (built, cached) -> master <-> blocks
 from __future__ import annotations
 
 import math
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -18,6 +19,7 @@ import numpy as np
 
 from controllers.block import Block
 from cosim.fmu_block import FmuBlock
+from cosim.interrupt import Interrupted, StopRequest
 from cosim.master import Connection, Master, RunResult
 from cosim.metrics import MetricSpec, summarize
 from cosim.recorder import write_atomic, write_json, write_results_csv
@@ -253,11 +255,82 @@ class Progress:
             print(f"{self.label}: {message}" + " " * 20, file=sys.stderr, flush=True)
 
 
-def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool = True) -> RunResult:
+#: The recorded table of one simulation is held in memory (the metrics and figures need all of it):
+#: a run whose table would exceed this many bytes is refused before it starts.
+MAX_RECORD_BYTES = 1 << 30
+
+
+def record_bytes(asm: Assembly) -> int:
+    """Bytes of the table a run of ``asm`` records: (steps + 1) rows x (1 + signals) float64 columns."""
+    rows = int(round(asm.stop / asm.master.step)) + 1
+    return rows * (1 + len(asm.master.signal_names())) * 8
+
+
+def check_record_size(asm: Assembly) -> None:
+    """Refuse a run whose recorded table would not fit :data:`MAX_RECORD_BYTES`, naming the limit."""
+    size = record_bytes(asm)
+    if size > MAX_RECORD_BYTES:
+        columns = 1 + len(asm.master.signal_names())
+        longest = (MAX_RECORD_BYTES // (8 * columns) - 1) * asm.master.step
+        raise ScenarioError(
+            f"simulation.stop: a run of {asm.stop:g} s at step {asm.master.step:g} s records "
+            f"{size / 2**30:.3g} GiB ({int(round(asm.stop / asm.master.step)) + 1} rows x {columns} columns); "
+            f"expected at most {MAX_RECORD_BYTES / 2**30:g} GiB, i.e. simulation.stop <= {longest:.6g} s "
+            "at this step")
+
+
+def check_plant_parameters(params: dict[str, float], fmu: Path, scn: Scenario) -> None:
+    """Every plant parameter finite and within the model description's min/max, before anything runs.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the parameter, where its value comes from and the FMU's range.
+    """
+    from cosim.fmu_block import read_description
+
+    declared = {v.name: v for v in read_description(fmu).modelVariables}
+    given = scn.data["plant"]["parameters"]
+    problems = []
+    for name, value in params.items():
+        var = declared.get(name)
+        if var is None:
+            continue  # unknown names are reported by FmuBlock with the nearest candidates
+        lo = float(var.min) if var.min is not None else -math.inf
+        hi = float(var.max) if var.max is not None else math.inf
+        if not (math.isfinite(value) and lo <= value <= hi):
+            where = f"plant.parameters.{name}" if name in given else f"{name} (set from {_parameter_source(name)})"
+            problems.append(f"{where}: expected a finite value in [{lo:g}, {hi:g}] (the FMU's range), "
+                            f"got {value!r}")
+    if problems:
+        more = f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise ScenarioError("; ".join(problems[:3]) + more)
+
+
+def _parameter_source(name: str) -> str:
+    """The scenario key a derived plant parameter comes from (see :func:`plant_parameters`)."""
+    leaf = name.split(".")[-1].split("[")[0]
+    return {"m": "controller.gains.m", "c": "controller.gains.c", "q0": "trajectory.q0",
+            "delta": "trajectory.delta", "x": "trajectory.bases", "z": "trajectory.bases",
+            "length": "object.length"}.get(leaf, "the scenario")
+
+
+def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool = True,
+                 stop: StopRequest | None = None) -> RunResult:
+    """Run ``asm`` to its stop time; a signal recorded by ``stop`` ends it at the next communication step."""
+    check_record_size(asm)
     progress = Progress(label, show_progress)
-    check = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))
+    diverged = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))
+    check = diverged
+    if stop is not None:
+        def check(k: int, row: np.ndarray) -> str | None:
+            return stop.check() or diverged(k, row)
+
     result = asm.master.run(asm.stop, progress=progress, check=check)
-    progress.done(result.message)
+    if stop is None or stop.signame is None:
+        progress.done(result.message)
+    elif progress.tty and show_progress:
+        print(file=sys.stderr)  # end the progress bar's line
     return result
 
 
@@ -271,6 +344,7 @@ def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, 
     simulated = float(result.data[-1, 0] - result.data[0, 0]) if len(result.data) > 1 else 0.0
     summary.update({
         "completed": result.completed,
+        "interrupted": False,
         "message": result.message,
         "wall_time_s": result.wall_time_s,
         "simulated_time_s": simulated,
@@ -291,28 +365,94 @@ def metric_spec(meta: dict[str, Any], scn: Scenario) -> MetricSpec:
 
 
 def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_progress: bool = True,
-                 figures: bool = True) -> dict[str, Any]:
-    """Run a scenario (and its conventional baseline when asked) and write everything into ``out``."""
-    out = Path(out)
-    kind = controller or scn.data["controller"]["type"]
-    fmu = plant_fmu_path(scn)
-    asm = assemble(scn, kind, fmu)
-    spec = metric_spec(asm.meta, scn)
-    result = run_assembly(asm, scn, f"{kind} run", show_progress)
-    extra: dict[str, Any] = {}
-    baseline = None
-    if kind == "dsmc" and scn.data["controller"]["compare_conventional"]:
-        base_asm = assemble(scn, "conventional", fmu)
-        base_res = run_assembly(base_asm, scn, "conventional run", show_progress)
-        baseline = save_run(out / "conventional", base_res, base_asm.meta, scn, spec)
-        extra["reach_time_conventional_s"] = baseline.get("reach_time_s")
-        extra["conventional"] = {k: v for k, v in baseline.items() if k != "meta"}
-    summary = save_run(out, result, asm.meta, scn, spec, extra={
-        f"reach_time_{kind}_s": None, **extra})
-    summary[f"reach_time_{kind}_s"] = summary.get("reach_time_s")
-    write_json(out / "summary.json", summary)
-    if figures and len(result.data) > 1:
-        from cosim.figures import render_all
+                 figures: bool = True, stop: StopRequest | None = None) -> dict[str, Any]:
+    """Run a scenario (and its conventional baseline when asked) and write everything into ``out``.
 
-        render_all(out, with_animation=bool(scn.data["output"]["animation"]))
+    The run is written into a temporary directory beside ``out`` and renamed into
+    place when complete (see :mod:`cosim.outdir` for the policy towards an
+    existing ``out``). With ``stop`` (installed by the caller), SIGINT/SIGTERM
+    ends the simulation at the next communication step and what was recorded is
+    saved with ``"interrupted": true``; a finished DSMC run is kept when the
+    baseline is interrupted. Interrupted before the first step, nothing is
+    written and :class:`~cosim.interrupt.Interrupted` is raised.
+    """
+    from cosim.outdir import RunDirectory
+
+    stop = stop or StopRequest()  # not installed: never records a signal
+    kind = controller or scn.data["controller"]["type"]
+    with RunDirectory(Path(out)) as target:
+        work = target.path
+        try:
+            with stop.immediate():
+                verify_build_cache()
+                fmu = plant_fmu_path(scn)
+                configs = block_configs(scn)
+                check_plant_parameters(plant_parameters(scn, configs.trajectory, configs.gains), fmu, scn)
+                asm = assemble(scn, kind, fmu)
+                check_record_size(asm)
+        except Interrupted as exc:
+            raise Interrupted(exc.signame, f"interrupted before the simulation started; nothing was written "
+                                           f"to {out}") from None
+        spec = metric_spec(asm.meta, scn)
+        result = run_assembly(asm, scn, f"{kind} run", show_progress, stop)
+        has_data = len(result.data) > 1
+        # Saved at once: a finished run is kept whatever happens to the baseline.
+        summary = save_run(work, result, asm.meta, scn, spec)
+        summary[f"reach_time_{kind}_s"] = summary.get("reach_time_s")
+        del result, asm
+        what = None  # what a signal cut short, if anything
+        if stop.signame is not None:
+            what = (f"the {kind} run stopped at t = {summary['simulated_time_s']:.3f} s" if not summary["completed"]
+                    else f"the {kind} run is complete, nothing after it was done")
+        elif kind == "dsmc" and scn.data["controller"]["compare_conventional"]:
+            summary.update(_run_baseline(scn, fmu, spec, work, show_progress, stop))
+            baseline = summary["conventional"]
+            if baseline is None:
+                what = f"the {kind} run is complete, the conventional baseline did not start"
+            elif baseline["interrupted"]:
+                what = (f"the {kind} run is complete, the conventional baseline stopped at "
+                        f"t = {baseline['simulated_time_s']:.3f} s")
+        figures_done = False
+        if figures and has_data and what is None:
+            from cosim.figures import render_all
+
+            try:
+                with stop.immediate():
+                    render_all(work, with_animation=bool(scn.data["output"]["animation"]))
+                figures_done = True
+            except Interrupted:
+                shutil.rmtree(work / "figures", ignore_errors=True)
+                (work / "animation.gif").unlink(missing_ok=True)
+                what = f"the runs are complete, the figures were not rendered ('tentacle-cosim plot {out}' does)"
+        summary["interrupted"] = what is not None
+        if what is not None:
+            summary["interrupted_by"] = stop.signame
+            summary["interruption"] = what
+        summary["figures"] = figures_done
+        write_json(work / "summary.json", summary)
+        target.commit()
     return summary
+
+
+def _run_baseline(scn: Scenario, fmu: Path, spec: MetricSpec, work: Path, show_progress: bool,
+                  stop: StopRequest) -> dict[str, Any]:
+    """Run and save the conventional baseline into ``work/conventional``; the keys it adds to the summary."""
+    try:
+        with stop.immediate():
+            base_asm = assemble(scn, "conventional", fmu)
+    except Interrupted:
+        return {"reach_time_conventional_s": None, "conventional": None}
+    base_res = run_assembly(base_asm, scn, "conventional run", show_progress, stop)
+    interrupted = stop.signame is not None
+    baseline = save_run(work / "conventional", base_res, base_asm.meta, scn, spec,
+                        extra={"interrupted": interrupted})
+    return {"reach_time_conventional_s": baseline.get("reach_time_s"),
+            "conventional": {k: v for k, v in baseline.items() if k != "meta"}}
+
+
+def verify_build_cache() -> None:
+    """Check the build cache before it is used: writable, and every compiled entry intact."""
+    from fmu_plant.cache import check_writable, verify_entries
+
+    check_writable()
+    verify_entries("functions")

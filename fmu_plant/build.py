@@ -23,7 +23,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from fmu_plant.cache import BuildError, cache_root, compile_shared, content_key
+from fmu_plant.cache import BuildError, cache_root, compile_shared, content_key, entry_valid, record_entry
 from fmu_plant.model import ModelSpec, PlantModel
 from fmu_plant.variables import (
     DERIVATIVE,
@@ -243,6 +243,8 @@ def build_fmu(
     """
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"fmi_version: expected one of {FMI_VERSIONS}, got {fmi_version!r}")
+    if output is not None and Path(output).is_dir():
+        raise ValueError(f"output: expected a file path for the FMU, got the directory {str(output)!r}")
     if fmi_version == "3" and not resources.files("fmu_plant").joinpath("c", "fmi3_wrapper.c").is_file():
         raise BuildError("FMI 3.0 export is not available yet in this version")
     started = time.perf_counter()
@@ -263,7 +265,7 @@ def build_fmu(
         key = content_key([key, data_h, data_c])
         fmu_name = f"{MODEL_IDENTIFIER}-fmi{fmi_version}-{spec.arm_model}-{spec.n_arms}x{spec.n_segments}-{key}.fmu"
         cached_path = cache_root() / "fmu" / fmu_name
-        cached = cached_path.exists() and not force
+        cached = not force and entry_valid(cached_path)  # a corrupt entry is reported, removed and rebuilt
         if not cached:
             (tmp / "model_data.h").write_text(data_h)
             (tmp / "model_data.c").write_text(data_c)
@@ -280,12 +282,17 @@ def build_fmu(
             lib = tmp / (MODEL_IDENTIFIER + shared_library_suffix())
             compile_shared([tmp / s for s in sources], lib, [tmp, fmi_include_dir(fmi_version)])
             _zip_fmu(cached_path, md, lib, tmp, sources, fmi_version)
+            record_entry(cached_path)
     if output is not None:
         output = Path(output)
         output.parent.mkdir(parents=True, exist_ok=True)
-        tmp_out = output.with_suffix(output.suffix + ".part")
-        shutil.copyfile(cached_path, tmp_out)
-        os.replace(tmp_out, output)
+        tmp_out = output.with_name(f".{output.name}.{os.getpid()}.part")
+        try:
+            shutil.copyfile(cached_path, tmp_out)
+            os.replace(tmp_out, output)
+        except BaseException:
+            tmp_out.unlink(missing_ok=True)
+            raise
     return BuiltFmu(output or cached_path, spec, fmi_version, cached, time.perf_counter() - started)
 
 

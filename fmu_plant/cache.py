@@ -4,6 +4,13 @@ The location is ``$TENTACLE_COSIM_CACHE`` if set, else
 ``$XDG_CACHE_HOME/tentacle-cosim``, else ``~/.cache/tentacle-cosim``.
 Entries are keyed by a hash of everything that determines their content, so
 an identical request reuses the entry and a changed model gets a new one.
+
+Integrity: next to every entry ``NAME`` lies ``NAME.sha256`` (its size and
+SHA-256, written when the entry is made). An entry is verified against it when
+it is used (:func:`entry_valid`); a truncated or corrupt entry is reported in
+one line on stderr, removed and rebuilt. An entry without a record (made by an
+older version) is checked by its structure (a zip archive's CRCs, an ELF
+file's extent) and then recorded.
 """
 
 from __future__ import annotations
@@ -11,14 +18,23 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import struct
 import subprocess
+import sys
 import tempfile
+import zipfile
 from collections.abc import Iterable
 from pathlib import Path
+
+RECORD_SUFFIX = ".sha256"
 
 
 class BuildError(RuntimeError):
     """The C compiler (or another build step) failed."""
+
+
+class CacheError(RuntimeError):
+    """The build cache cannot be used (not writable)."""
 
 
 def cache_root() -> Path:
@@ -63,3 +79,135 @@ def compile_shared(
         os.unlink(tmp)
         raise BuildError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
     os.replace(tmp, output)
+    if _in_cache(output):
+        record_entry(output)
+
+
+# -- entries: integrity -------------------------------------------------------------
+
+
+def check_writable() -> Path:
+    """The cache root, created if needed; a cache that cannot be written is one clear error.
+
+    Raises
+    ------
+    CacheError
+        Naming the directory and ``TENTACLE_COSIM_CACHE``.
+    """
+    root = cache_root()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=root)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise CacheError(f"build cache {root}: not writable ({exc.strerror or exc}); set TENTACLE_COSIM_CACHE "
+                         "to a writable directory") from None
+    return root
+
+
+def _in_cache(path: Path) -> bool:
+    try:
+        Path(path).resolve().relative_to(cache_root().resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def _record_path(path: Path) -> Path:
+    return path.with_name(path.name + RECORD_SUFFIX)
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def record_entry(path: Path) -> None:
+    """Write ``path``'s size and SHA-256 next to it (atomically); best effort on a read-only cache."""
+    path = Path(path)
+    record = _record_path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{record.name}.", dir=path.parent)
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{path.stat().st_size} {_digest(path)}\n")
+        os.replace(tmp, record)
+    except OSError:
+        pass
+
+
+def _structure_problem(path: Path) -> str | None:
+    """What is wrong with an unrecorded entry by its structure (None: looks whole)."""
+    size = path.stat().st_size
+    if size == 0:
+        return "empty file"
+    if path.suffix == ".fmu":
+        try:
+            with zipfile.ZipFile(path) as z:
+                bad = z.testzip()
+                if "modelDescription.xml" not in z.namelist():
+                    return "no modelDescription.xml"
+        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            return f"not a valid zip archive ({exc})"
+        return f"CRC error in {bad}" if bad else None
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if head[:4] != b"\x7fELF":
+        return None if sys.platform in ("darwin", "win32") else "not an ELF shared library"
+    bits64, order = head[4] == 2, "<" if head[5] == 1 else ">"
+    if len(head) < (64 if bits64 else 52):
+        return "truncated ELF header"
+    shoff, = struct.unpack_from(order + ("Q" if bits64 else "I"), head, 0x28 if bits64 else 0x20)
+    shentsize, shnum = struct.unpack_from(order + "HH", head, 0x3A if bits64 else 0x2E)
+    end = shoff + shentsize * shnum
+    return f"truncated: {size} bytes, its ELF section table ends at {end}" if end > size else None
+
+
+def entry_valid(path: Path) -> bool:
+    """True when the cache entry ``path`` exists and is intact; a corrupt one is reported and removed.
+
+    An intact entry without a record gets one.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return False
+    record = _record_path(path)
+    problem = None
+    try:
+        if record.is_file():
+            fields = record.read_text().split()
+            size = path.stat().st_size
+            if len(fields) != 2 or not fields[0].isdigit():
+                problem = f"unreadable record {record.name}"
+            elif int(fields[0]) != size:
+                problem = f"{size} bytes, expected {fields[0]}"
+            elif _digest(path) != fields[1]:
+                problem = "content does not match its SHA-256"
+        else:
+            problem = _structure_problem(path)
+            if problem is None:
+                record_entry(path)
+    except OSError as exc:
+        problem = f"unreadable ({exc.strerror or exc})"
+    if problem is None:
+        return True
+    print(f"tentacle-cosim: build cache entry {path} is corrupt ({problem}); rebuilding it", file=sys.stderr)
+    for p in (path, record):
+        try:
+            p.unlink(missing_ok=True)
+        except OSError as exc:
+            raise CacheError(f"build cache entry {p}: corrupt and cannot be removed ({exc.strerror or exc}); "
+                             "remove it or set TENTACLE_COSIM_CACHE to another directory") from None
+    return False
+
+
+def verify_entries(kind: str) -> None:
+    """Verify every entry of the cache's ``kind`` directory (``functions``, ``fmu``); corrupt ones are removed."""
+    directory = cache_root() / kind
+    if directory.is_dir():
+        for path in sorted(directory.iterdir()):
+            if path.is_file() and not path.name.startswith(".") and path.suffix in (".so", ".dylib", ".dll", ".fmu"):
+                entry_valid(path)
