@@ -28,6 +28,21 @@ def int_option(name: str, low: int, high: int | None = None):
     return parse
 
 
+def positive_float_option(name: str):
+    """An argparse type: a finite number > 0."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from exc
+        if not (value > 0 and value < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name}: expected a finite number > 0, got {text!r}")
+        return value
+
+    return parse
+
+
 def _cmd_build_fmu(args: argparse.Namespace) -> int:
     if args.output and Path(args.output).is_dir():
         raise CliError(f"-o {args.output}: expected a file path for the FMU, got a directory "

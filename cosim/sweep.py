@@ -90,6 +90,7 @@ controllers' generated C (compiled once per machine, then reused).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import csv
 import hashlib
@@ -105,7 +106,7 @@ import tempfile
 import time
 import tomllib
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from difflib import get_close_matches
 from pathlib import Path
@@ -288,8 +289,25 @@ def parse_grid(option: str) -> Axis:
     return Axis(key, target, values, None, fmu_parameter, spec)
 
 
+#: Points a sweep plans at most unless ``--max-points`` says otherwise (each point is validated and
+#: held in memory with its scenario before anything runs).
+MAX_POINTS = 10_000
+#: Seconds ``--scheduler`` waits for the scheduler (and for ``--workers`` workers) by default.
+CONNECT_TIMEOUT_S = 10.0
+
+
+def count_points(axes: Sequence[Axis], samples: int | None = None) -> int:
+    """How many points :func:`expand` gives, without expanding them."""
+    return samples if samples is not None else math.prod(len(a.values) for a in axes)
+
+
 def expand(axes: Sequence[Axis], samples: int | None = None, seed: int = 0) -> list[dict[str, Any]]:
-    """The points of a sweep: ``{key: value}`` in the order of ``axes``.
+    """The points of a sweep: ``{key: value}`` in the order of ``axes`` (see :func:`iter_points`)."""
+    return list(iter_points(axes, samples, seed))
+
+
+def iter_points(axes: Sequence[Axis], samples: int | None = None, seed: int = 0) -> Iterator[dict[str, Any]]:
+    """The points of a sweep, one at a time: ``{key: value}`` in the order of ``axes``.
 
     Parameters
     ----------
@@ -303,7 +321,8 @@ def expand(axes: Sequence[Axis], samples: int | None = None, seed: int = 0) -> l
 
     Returns
     -------
-    list of dict
+    iterator of dict
+        The options are checked when this is called, the points made as they are taken.
     """
     keys = [a.key for a in axes]
     if samples is None:
@@ -311,11 +330,16 @@ def expand(axes: Sequence[Axis], samples: int | None = None, seed: int = 0) -> l
             if not a.count_given:
                 raise SweepError(f"--grid {a.key}: expected START:STOP:COUNT (LO:HI is for --samples), "
                                  f"got {a.spec!r}")
-        return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(a.values for a in axes))]
+        return (dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(a.values for a in axes)))
     for a in axes:
         if a.bounds is not None and a.count_given:
             raise SweepError(f"--grid {a.key}: with --samples a range is the interval LO:HI (no count), "
                              f"got {a.spec!r}")
+    return _draw(axes, samples, seed)
+
+
+def _draw(axes: Sequence[Axis], samples: int, seed: int) -> Iterator[dict[str, Any]]:
+    keys = [a.key for a in axes]
     rng = np.random.default_rng(seed)
     columns = []
     for a in axes:
@@ -323,7 +347,7 @@ def expand(axes: Sequence[Axis], samples: int | None = None, seed: int = 0) -> l
             columns.append([float(v) for v in rng.uniform(a.bounds[0], a.bounds[1], samples)])
         else:
             columns.append([a.values[i] for i in rng.integers(0, len(a.values), samples)])
-    return [dict(zip(keys, row, strict=True)) for row in zip(*columns, strict=True)]
+    return (dict(zip(keys, row, strict=True)) for row in zip(*columns, strict=True))
 
 
 def _nested(target: Sequence[str], value: Any) -> dict[str, Any]:
@@ -470,7 +494,7 @@ def _blame(axes: Sequence[Axis], exc: Exception, values: Mapping[str, Any]) -> S
 
 
 def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence[str] = (),
-               samples: int | None = None, seed: int | None = None) -> SweepPlan:
+               samples: int | None = None, seed: int | None = None, max_points: int = MAX_POINTS) -> SweepPlan:
     """Validate a sweep completely and build its plant FMU(s); nothing is run or written.
 
     Parameters
@@ -485,6 +509,8 @@ def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence
         Monte Carlo sample size (see :func:`expand`).
     seed : int, optional
         Monte Carlo seed (default 0; only with ``samples``).
+    max_points : int
+        A sweep of more points is refused (counted before any point is made).
 
     Returns
     -------
@@ -502,6 +528,11 @@ def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence
     if seed is not None and samples is None:
         raise SweepError("--seed: only with --samples")
     axes = tuple(parse_grid(g) for g in grids)
+    n_points = count_points(axes, samples)
+    if n_points > max_points:
+        raise SweepError(f"--grid: the sweep has {n_points} points, more than the limit of {max_points}; "
+                         f"pass --max-points {n_points} to plan it anyway (each point is validated and held "
+                         "in memory before anything runs)")
     seen: dict[tuple[str, ...], str] = {}
     for a in axes:
         if a.target in seen:
@@ -514,12 +545,11 @@ def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence
     base = load(scenario, base_over)
     _check_blocks(base)  # errors of the scenario file or of --set, before any grid value is applied
     scenario_hash = _scenario_hash(base)
-    raw = expand(axes, samples, seed or 0)
-    if not raw:
+    if n_points == 0:
         raise SweepError("--grid: the grid has no points")
 
     points: list[tuple[dict[str, Any], Scenario]] = []
-    for values in raw:
+    for values in iter_points(axes, samples, seed or 0):
         over = copy.deepcopy(base_over)
         for a in axes:
             over = _deep_merge(over, _nested(a.target, values[a.key]))
@@ -805,14 +835,18 @@ def _previous(out: Path, plan: SweepPlan) -> dict[str, dict[str, Any]]:
 class _Cluster:
     """A Dask client on an existing scheduler, or on an embedded local cluster of processes."""
 
-    def __init__(self, scheduler: str | None, workers: int | None, timeout: float = 30.0) -> None:
+    def __init__(self, scheduler: str | None, workers: int | None, timeout: float = CONNECT_TIMEOUT_S) -> None:
         import logging
 
         from distributed import Client, LocalCluster
 
         self.cluster = None
         if scheduler:
-            self.client = Client(scheduler, timeout=timeout)
+            try:
+                self.client = Client(scheduler, timeout=timeout)
+            except OSError as exc:  # distributed: "Timed out trying to connect to ... after N s"
+                raise SweepError(f"--scheduler {scheduler}: cannot connect within {timeout:g} s ({exc}); "
+                                 "check the address, or use --connect-timeout") from None
             try:
                 if workers:
                     self.client.wait_for_workers(workers, timeout=timeout)
@@ -822,8 +856,11 @@ class _Cluster:
                 raise
         else:
             n = workers or os.cpu_count() or 1
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+            # The worker processes start with SIGINT ignored (inherited): Ctrl-C reaches the whole process
+            # group, and only this process handles it (cancels the runs, then closes the cluster).
+            with _sigint_ignored():
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                            dashboard_address=None, silence_logs=logging.ERROR)
             try:
                 self.client = Client(self.cluster)
             except BaseException:
@@ -848,6 +885,22 @@ class _Cluster:
         finally:
             if self.cluster is not None:
                 self.cluster.close()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT in this block (main thread only; elsewhere nothing changes)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _import_toolchain() -> None:
@@ -885,7 +938,7 @@ def _save_kept(out: Path, row: dict[str, Any], scn: Scenario) -> None:
 def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, workers: int | None = None,
               retries: int = 2, keep_runs: bool = False, show_progress: bool = True, figure: bool = True,
               on_result: Callable[[dict[str, Any]], None] | None = None,
-              connect_timeout: float = 30.0) -> SweepReport:
+              connect_timeout: float = CONNECT_TIMEOUT_S) -> SweepReport:
     """Run the points of ``plan`` not finished yet in ``out`` and write the results there.
 
     Parameters
@@ -941,10 +994,17 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
     label = "none: every point finished before"
     cluster = None
     if pending:  # the cluster first: a scheduler that cannot be reached writes nothing
-        _warm_up(pending[0], plan.plants[pending[0].plant])
         n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
+        if scheduler and show_progress:
+            print(f"sweep: connecting to {scheduler} (timeout {connect_timeout:g} s) ...", file=sys.stderr,
+                  flush=True)
         cluster = _Cluster(scheduler, n_local, connect_timeout)
         label = cluster.label
+        try:
+            _warm_up(pending[0], plan.plants[pending[0].plant])  # before any run is submitted
+        except BaseException:
+            cluster.close()
+            raise
         startup = time.perf_counter() - started
 
     definition = plan.definition()
@@ -1179,12 +1239,14 @@ def _fmt(v: Any) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    plan = plan_sweep(args.scenario, args.grid or [], args.set or [], args.samples, args.seed)
-    if args.scheduler and not args.scheduler.strip():
+    if args.scheduler is not None and not args.scheduler.strip():
         raise SweepError("--scheduler: expected an address like tcp://host:8786")
+    plan = plan_sweep(args.scenario, args.grid or [], args.set or [], args.samples, args.seed,
+                      max_points=args.max_points)
     try:
         report = run_sweep(plan, args.out, scheduler=args.scheduler, workers=args.workers, retries=args.retries,
-                           keep_runs=args.keep_runs, show_progress=not args.quiet, figure=not args.no_figure)
+                           keep_runs=args.keep_runs, show_progress=not args.quiet, figure=not args.no_figure,
+                           connect_timeout=args.connect_timeout)
     except KeyboardInterrupt:
         print(f"tentacle-cosim sweep: interrupted; finished runs are in {args.out}/{TABLE}", file=sys.stderr)
         return 130
@@ -1211,7 +1273,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``sweep`` command to the ``tentacle-cosim`` sub-parsers ``sub``."""
-    from cosim.cli import int_option
+    from cosim.cli import int_option, positive_float_option
 
     s = sub.add_parser(
         "sweep", allow_abbrev=False, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -1224,7 +1286,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                "  tentacle-cosim sweep --grid object.m=0.8,1.4 --grid controller.gains.v2=5,10 --out grid\n"
                "  tentacle-cosim sweep --grid object.m=0.8:1.4 --grid force_distribution.mu=0.8:1.2 \\\n"
                "                       --samples 100 --seed 1 --scheduler tcp://host:8786 --out mc\n"
-               "exit status: 0 every run ok, 1 some run failed or diverged, 2 a bad option.")
+               "exit status: 0 every run ok, 1 some run failed or diverged, 2 a bad option (or the scheduler\n"
+               "cannot be reached), 130 interrupted (SIGINT/SIGTERM: finished runs are kept; run the same\n"
+               "command again to resume).")
     s.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in paper scenario)")
     s.add_argument("--grid", action="append", metavar="KEY=SPEC", required=True,
                    help="KEY=START:STOP:COUNT (inclusive) or KEY=V1,V2,...; several give the product; "
@@ -1235,6 +1299,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, metavar="S", help="Monte Carlo seed (default 0)")
     s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786 "
                    "(default: an embedded local cluster)")
+    s.add_argument("--connect-timeout", type=positive_float_option("--connect-timeout"), default=CONNECT_TIMEOUT_S,
+                   metavar="SECONDS",
+                   help=f"with --scheduler: seconds to wait for the scheduler and the workers (default "
+                        f"{CONNECT_TIMEOUT_S:g})")
+    s.add_argument("--max-points", type=int_option("--max-points", 1), default=MAX_POINTS, metavar="N",
+                   help=f"refuse a sweep of more than N points (default {MAX_POINTS})")
     s.add_argument("--workers", type=int_option("--workers", 1), metavar="N",
                    help="local cluster: worker processes (default: the CPU count); with --scheduler: wait "
                         "for N workers")

@@ -1,11 +1,27 @@
-"""Shared fixtures: plant FMUs are built once per test session (through the build cache)."""
+"""Shared fixtures: plant FMUs are built once per test session (through the build cache).
+
+The suite never uses the user's build cache: :func:`pytest_configure` points
+``TENTACLE_COSIM_CACHE`` (read by every build, and inherited by the CLI run in
+subprocesses) at a cache of its own in pytest's cache directory
+(``.pytest_cache/d/build-cache``), kept between sessions so that a second
+session does not rebuild.
+"""
 
 from __future__ import annotations
+
+import os
+import tempfile
 
 import pytest
 
 from fmu_plant.build import build_fmu
 from fmu_plant.model import ModelSpec, PlantModel
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    cache = getattr(config, "cache", None)  # None with -p no:cacheprovider
+    path = cache.mkdir("build-cache") if cache is not None else tempfile.mkdtemp(prefix="tentacle-test-cache-")
+    os.environ["TENTACLE_COSIM_CACHE"] = str(path)
 
 
 @pytest.fixture(scope="session")
