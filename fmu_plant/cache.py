@@ -74,7 +74,11 @@ def compile_shared(
     cmd = [compiler(), opt, "-shared", "-fPIC", "-std=c99", "-fvisibility=default"]
     cmd += [f"-I{d}" for d in include_dirs]
     cmd += [str(s) for s in sources] + ["-o", tmp, "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except BaseException:  # interrupted: leave no temporary file in the cache
+        os.unlink(tmp)
+        raise
     if proc.returncode != 0:
         os.unlink(tmp)
         raise BuildError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
