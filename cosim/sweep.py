@@ -1241,6 +1241,9 @@ def _fmt(v: Any) -> str:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.scheduler is not None and not args.scheduler.strip():
         raise SweepError("--scheduler: expected an address like tcp://host:8786")
+    from cosim.run import verify_build_cache
+
+    verify_build_cache()  # writable, no corrupt entry: before the plan builds the FMU
     plan = plan_sweep(args.scenario, args.grid or [], args.set or [], args.samples, args.seed,
                       max_points=args.max_points)
     try:

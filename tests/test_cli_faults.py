@@ -177,6 +177,7 @@ def test_two_runs_on_one_out_at_once(tmp_path):
     assert summary["completed"] and summary["meta"]["true_mass_kg"] == (1.0 if rc_a == 0 else 1.4)
 
 
+@pytest.mark.slow
 def test_second_run_refused_while_the_first_is_writing(tmp_path):
     out = tmp_path / "results"
     a = Running("run", "--out", str(out), *MEDIUM, "--no-figures")
@@ -202,6 +203,7 @@ def test_stale_lock_and_temporary_directory_of_a_killed_run_are_taken_over(tmp_p
     assert assert_nothing_or_one_run(out)["completed"]
 
 
+@pytest.mark.slow
 def test_an_earlier_run_is_replaced_as_a_whole_and_plot_refuses_mixed_runs(tmp_path):
     out = tmp_path / "results"
     first = cli("run", "--out", str(out), "--set", "simulation.stop=0.3", "--set", "plant.parameters.object.m=1.4",
@@ -334,6 +336,7 @@ def cache(tmp_path, warm_cache):
     return copy
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("records", [True, False], ids=["recorded", "legacy-unrecorded"])
 def test_truncated_library_in_the_cache_is_reported_and_rebuilt(tmp_path, cache, records):
     libraries = sorted((cache / "functions").glob("*.so"))
@@ -347,7 +350,11 @@ def test_truncated_library_in_the_cache_is_reported_and_rebuilt(tmp_path, cache,
     assert proc.returncode == 0, proc.stderr
     reports = [line for line in proc.stderr.splitlines() if "is corrupt" in line]
     assert len(reports) == len(libraries) and all("rebuilding" in line for line in reports), proc.stderr
-    assert {p.name: p.stat().st_size for p in libraries} == sizes
+    # Every damaged entry was removed; those this run uses (trajectory, force distribution, both laws) were
+    # rebuilt whole. Entries of other tests' configurations stay removed until they are needed.
+    rebuilt = {p.name: p.stat().st_size for p in libraries if p.exists()}
+    assert {n.split("-")[0] for n in rebuilt} >= {"ik_step", "dsmc_law_2x7", "conventional_law_2x7"}, rebuilt
+    assert all(rebuilt[n] == sizes[n] for n in rebuilt)
 
 
 @pytest.mark.parametrize("damage", ["truncated", "empty"])
