@@ -46,7 +46,8 @@ class OutputError(ValueError):
 
 
 def _absolute(out: Path) -> Path:
-    return Path(os.path.abspath(out))
+    """``out`` with symbolic links resolved: a link to a run directory stays a link, the run is replaced."""
+    return Path(os.path.realpath(out))
 
 
 def _sha256(path: Path) -> str:
@@ -184,7 +185,11 @@ class DirectoryLock:
     def acquire(self, label: str) -> None:
         me = {"pid": os.getpid(), "host": socket.gethostname(), "started": _start_time(os.getpid()),
               "since": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.target.name}.lock-", dir=self.path.parent)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.target.name}.lock-", dir=self.path.parent)
+        except OSError as exc:
+            raise OutputError(f"{label}: cannot write in {self.path.parent} ({exc.strerror or exc}); choose "
+                              "another --out") from None
         with os.fdopen(fd, "w") as f:
             json.dump(me, f)
         try:
@@ -276,6 +281,9 @@ class RunDirectory:
     def _check_target(self) -> None:
         if self.target.exists() and not self.target.is_dir():
             raise OutputError(f"{self.label}: expected a directory, got an existing file")
+        blocker = next((p for p in self.target.parents if p.exists()), None)
+        if blocker is not None and not blocker.is_dir():
+            raise OutputError(f"{self.label}: cannot be made, {blocker} is a file; choose another --out")
         if self.target.is_dir():
             foreign = foreign_files(self.target)
             if foreign:

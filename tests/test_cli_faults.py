@@ -23,8 +23,6 @@ from pathlib import Path
 
 import pytest
 
-from cosim.outdir import MANIFEST, check_run
-
 ROOT = Path(__file__).resolve().parents[1]
 #: Long enough to be interrupted in each phase, short enough for the suite (about 0.5 s per simulation).
 MEDIUM = ["--set", "simulation.stop=10"]
@@ -89,6 +87,8 @@ def messages(stderr: str) -> list[str]:
 
 def assert_nothing_or_one_run(out: Path) -> dict | None:
     """``out`` is absent, or one complete, self-consistent run; no temporary files beside it."""
+    from cosim.outdir import check_run
+
     leftovers = sorted(p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}."))
     assert leftovers == [], f"temporary files left beside {out}: {leftovers}"
     if not out.exists():
@@ -225,6 +225,8 @@ def test_an_earlier_run_is_replaced_as_a_whole_and_plot_refuses_mixed_runs(tmp_p
     shutil.rmtree(out / "conventional")
     plot = cli("plot", str(out), "--no-animation")
     assert plot.returncode == 0, plot.stderr
+    from cosim.outdir import check_run
+
     check_run(out)  # the manifest lists the figures plot wrote
 
 
@@ -397,7 +399,7 @@ def test_unwritable_cache_gets_one_line_naming_it(tmp_path, command):
 def test_huge_sweep_is_refused_with_its_count(tmp_path):
     started = time.perf_counter()
     proc = cli("sweep", "--grid", "object.m=0:1:100000", "--grid", "object.length=0.1:0.3:100",
-               "--out", str(tmp_path / "s"), timeout=60)
+               "--out", str(tmp_path / "s"), timeout=20)
     assert proc.returncode == 2 and "10000000 points" in proc.stderr and "--max-points" in proc.stderr, proc.stderr
     assert time.perf_counter() - started < 30 and not (tmp_path / "s").exists()
     proc = cli("sweep", "--grid", "object.m=0.8:1.4:30", "--max-points", "20", "--out", str(tmp_path / "s"))
@@ -439,6 +441,6 @@ def test_manifest_lists_every_file_of_a_run(tmp_path):
     out = tmp_path / "results"
     proc = cli("run", "--out", str(out), *SHORT, "--no-figures")
     assert proc.returncode == 0, proc.stderr
-    manifest = json.loads((out / MANIFEST).read_text())
+    manifest = json.loads((out / "manifest.json").read_text())
     listed = set(manifest["files"])
-    assert listed == {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} - {MANIFEST}
+    assert listed == {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} - {"manifest.json"}
