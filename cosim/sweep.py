@@ -106,6 +106,7 @@ import tempfile
 import time
 import tomllib
 import uuid
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from difflib import get_close_matches
@@ -528,6 +529,7 @@ def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence
     if seed is not None and samples is None:
         raise SweepError("--seed: only with --samples")
     axes = tuple(parse_grid(g) for g in grids)
+    raw = iter_points(axes, samples, seed or 0)  # checks the options now, makes the points as they are taken
     n_points = count_points(axes, samples)
     if n_points > max_points:
         raise SweepError(f"--grid: the sweep has {n_points} points, more than the limit of {max_points}; "
@@ -549,7 +551,7 @@ def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence
         raise SweepError("--grid: the grid has no points")
 
     points: list[tuple[dict[str, Any], Scenario]] = []
-    for values in iter_points(axes, samples, seed or 0):
+    for values in raw:
         over = copy.deepcopy(base_over)
         for a in axes:
             over = _deep_merge(over, _nested(a.target, values[a.key]))
@@ -832,6 +834,10 @@ def _previous(out: Path, plan: SweepPlan) -> dict[str, dict[str, Any]]:
     return {r["point"]: r for r in rows}
 
 
+class SchedulerUnreachable(OSError):
+    """The ``--scheduler`` did not answer within the connect timeout."""
+
+
 class _Cluster:
     """A Dask client on an existing scheduler, or on an embedded local cluster of processes."""
 
@@ -845,8 +851,8 @@ class _Cluster:
             try:
                 self.client = Client(scheduler, timeout=timeout)
             except OSError as exc:  # distributed: "Timed out trying to connect to ... after N s"
-                raise SweepError(f"--scheduler {scheduler}: cannot connect within {timeout:g} s ({exc}); "
-                                 "check the address, or use --connect-timeout") from None
+                raise SchedulerUnreachable(f"--scheduler {scheduler}: cannot connect within {timeout:g} s ({exc}); "
+                                           "check the address, or use --connect-timeout") from None
             try:
                 if workers:
                     self.client.wait_for_workers(workers, timeout=timeout)
@@ -858,7 +864,10 @@ class _Cluster:
             n = workers or os.cpu_count() or 1
             # The worker processes start with SIGINT ignored (inherited): Ctrl-C reaches the whole process
             # group, and only this process handles it (cancels the runs, then closes the cluster).
-            with _sigint_ignored():
+            with _sigint_ignored(), warnings.catch_warnings():
+                # The in-process scheduler's HTTP server falls back to another port when 8787 is taken
+                # (another cluster on this machine) and warns; the sweep does not use that server.
+                warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                             dashboard_address=None, silence_logs=logging.ERROR)
             try:
