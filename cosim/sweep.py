@@ -1004,7 +1004,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
     cluster = None
     if pending:  # the cluster first: a scheduler that cannot be reached writes nothing
         n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
-        if scheduler and show_progress:
+        if scheduler:  # also with -q: the wait that follows may be long
             print(f"sweep: connecting to {scheduler} (timeout {connect_timeout:g} s) ...", file=sys.stderr,
                   flush=True)
         cluster = _Cluster(scheduler, n_local, connect_timeout)
