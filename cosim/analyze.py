@@ -342,6 +342,12 @@ def _lyapunov_runs(run_dir: Path, scn: Scenario) -> list[dict[str, Any]]:
         t = data[:, 0]
         if t.size < 3:
             raise AnalysisError(f"--run: {directory / 'results.csv'} has fewer than 3 samples")
+        step = float(meta.get("step_s") or run_scn.data["simulation"]["step"])
+        if float(np.max(np.diff(t))) > 1.5 * step:
+            # dV/dt by differences and the identity (A1.7) need the rows of every communication step.
+            raise AnalysisError(f"--run: expected {directory / 'results.csv'} to hold every communication step "
+                                f"({step:g} s), got rows up to {float(np.max(np.diff(t))):g} s apart; run again "
+                                "with --set output.interval=0")
         for j in range(1, gains.n_arms + 1):
             n = gains.n_segments
             s = np.column_stack([col(f"controller.arm{j}.s[{i}]") for i in range(1, n + 1)])

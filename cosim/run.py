@@ -444,9 +444,16 @@ def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool =
 
 def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, metrics: MetricSpec,
              extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Write results.csv, results.units.json, scenario.toml and summary.json into ``out``."""
+    """Write results.csv, results.units.json, scenario.toml and summary.json into ``out``.
+
+    The metrics are computed from every communication step; ``results.csv`` (and
+    the figures drawn from it) holds the rows at ``output.interval``.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    write_results_csv(out, result.names, result.units, result.data)
+    out_cfg = scn.data["output"]
+    rows = output_rows(result.data[:, 0], float(scn.data["simulation"]["step"]), float(out_cfg["interval"]),
+                       float(out_cfg["every_step_until"]))
+    write_results_csv(out, result.names, result.units, result.data[rows])
     write_atomic(out / "scenario.toml", f"# scenario as run (from {scn.source})\n" + scn.to_toml())
     summary: dict[str, Any] = summarize(result.names, result.data, metrics) if len(result.data) > 1 else {}
     simulated = float(result.data[-1, 0] - result.data[0, 0]) if len(result.data) > 1 else 0.0
@@ -458,12 +465,38 @@ def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, 
         "simulated_time_s": simulated,
         "real_time_factor": simulated / result.wall_time_s if result.wall_time_s > 0 else None,
         "steps": result.steps,
+        "results_rows": int(len(rows)),  # rows of results.csv (output.interval); the metrics use every step
     })
     if extra:
         summary.update(extra)
     summary["meta"] = meta
     write_json(out / "summary.json", summary)
     return summary
+
+
+def output_rows(t: np.ndarray, step: float, interval: float, every_step_until: float) -> np.ndarray:
+    """Indices of the recorded rows (times ``t``) written to ``results.csv``.
+
+    Every row up to ``every_step_until`` (s; the start-up, where the reaching phase
+    happens), then every ``interval / step``-th row, and the last one. ``interval = 0``
+    keeps every row; ``interval`` is a whole number of steps (:func:`check_output_interval`).
+    """
+    n_rows = len(t)
+    stride = 1 if interval == 0 else max(1, round(interval / step))
+    keep = np.zeros(n_rows, dtype=bool)
+    keep[::stride] = True
+    if n_rows:
+        keep |= t <= t[0] + every_step_until + 1e-9 * step
+        keep[-1] = True
+    return np.flatnonzero(keep)
+
+
+def check_output_interval(scn: Scenario) -> None:
+    """``output.interval`` is 0 or a whole number of communication steps."""
+    step, interval = float(scn.data["simulation"]["step"]), float(scn.data["output"]["interval"])
+    if interval and abs(interval / step - round(interval / step)) > 1e-9 * max(1.0, interval / step):
+        raise ScenarioError(f"output.interval: expected 0 or a multiple of simulation.step = {step:g} s, "
+                            f"got {interval:g} s")
 
 
 def metric_spec(meta: dict[str, Any], scn: Scenario) -> MetricSpec:
@@ -498,6 +531,7 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
                 fmu = plant_fmu_path(scn)
                 configs = block_configs(scn)
                 check_plant_parameters(plant_parameters(scn, configs), fmu, scn)
+                check_output_interval(scn)
                 asm = assemble(scn, kind, fmu)
                 check_record_size(asm)
         except Interrupted as exc:

@@ -190,7 +190,7 @@ def test_lyapunov_check_along_a_recorded_run(tmp_path) -> None:
     from cosim.scenario import load
 
     run_dir = tmp_path / "run"
-    scn = load(overrides={"simulation": {"stop": 0.4}, "output": {"animation": False}})
+    scn = load(overrides={"simulation": {"stop": 0.4}, "output": {"animation": False, "interval": 0.0}})
     summary = run_scenario(scn, run_dir, show_progress=False, figures=False)
     assert summary["completed"]
     out = tmp_path / "analysis"

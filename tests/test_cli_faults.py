@@ -98,11 +98,11 @@ def assert_nothing_or_one_run(out: Path) -> dict | None:
     assert hidden == [], f"temporary files in the run: {hidden}"
     summary = json.loads((out / "summary.json").read_text())
     rows = sum(1 for _ in open(out / "results.csv")) - 1
-    assert rows == summary["steps"] + 1
+    assert rows == summary["results_rows"] and summary["results_rows"] <= summary["steps"] + 1
     assert (out / "scenario.toml").is_file() and isinstance(summary["interrupted"], bool)
     if (out / "conventional").exists():
         base = json.loads((out / "conventional" / "summary.json").read_text())
-        assert sum(1 for _ in open(out / "conventional" / "results.csv")) - 1 == base["steps"] + 1
+        assert sum(1 for _ in open(out / "conventional" / "results.csv")) - 1 == base["results_rows"]
     return summary
 
 

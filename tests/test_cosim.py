@@ -225,7 +225,7 @@ def test_readme_main_command_runs_and_writes_parsable_outputs(tmp_path):
         assert key in summary
     assert summary["completed"] and summary["simulated_time_s"] == pytest.approx(1.0)
     names, data = read_results_csv(out)
-    assert data.shape == (1001, 1 + len(names)) and data[0, 0] == 0.0
+    assert data.shape == (101 + 90, 1 + len(names)) and data[0, 0] == 0.0  # every step to 0.1 s, then 10 ms
     units = json.loads((out / "results.units.json").read_text())
     assert units["plant.arm1.F.x"] == "N" and units["time"] == "s"
     for fig in ["fig08_gain_k.png", "fig09_errors.png", "fig10_phase_conventional.png", "fig11_phase_dsmc.png",
