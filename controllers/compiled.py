@@ -23,7 +23,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from fmu_plant.cache import cache_root, compile_shared, content_key
+from fmu_plant.cache import cache_root, compile_shared, content_key, entry_valid
 
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 
@@ -51,7 +51,7 @@ class CompiledFunction:
             code = source.read_text()
             key = content_key([code, "compiled-function-v1"])
             lib_path = cache_root() / "functions" / f"{self.name}-{key}.so"
-            if not lib_path.exists():
+            if not entry_valid(lib_path):  # absent, or corrupt (reported and removed): build it
                 compile_shared([source], lib_path)
         self._lib = ctypes.CDLL(str(lib_path))
         self._fn = getattr(self._lib, self.name)
