@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import hashlib
 import json
 import os
 import shutil
@@ -36,6 +35,8 @@ import time
 import uuid
 from pathlib import Path
 from typing import Any
+
+from fmu_plant.cache import file_sha256
 
 MANIFEST = "manifest.json"
 _SHOWN = 4  # file names quoted in an error
@@ -48,14 +49,6 @@ class OutputError(ValueError):
 def _absolute(out: Path) -> Path:
     """``out`` with symbolic links resolved: a link to a run directory stays a link, the run is replaced."""
     return Path(os.path.realpath(out))
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _files(directory: Path) -> list[str]:
@@ -89,7 +82,7 @@ def write_manifest(directory: Path, run_id: str, command: str = "run") -> dict[s
     from cosim.recorder import write_json
 
     directory = Path(directory)
-    files = {name: {"bytes": (directory / name).stat().st_size, "sha256": _sha256(directory / name)}
+    files = {name: {"bytes": (directory / name).stat().st_size, "sha256": file_sha256(directory / name)}
              for name in _files(directory) if name != MANIFEST}
     manifest = {"written_by": f"tentacle-cosim {command}", "run_id": run_id, "files": files}
     write_json(directory / MANIFEST, manifest)
@@ -117,7 +110,7 @@ def check_run(directory: Path, derived: tuple[str, ...] = ()) -> None:
         if name.startswith(derived):
             continue
         path = directory / name
-        if not path.is_file() or path.stat().st_size != entry.get("bytes") or _sha256(path) != entry.get("sha256"):
+        if not path.is_file() or path.stat().st_size != entry.get("bytes") or file_sha256(path) != entry.get("sha256"):
             changed.append(name)
     foreign = [name for name in foreign_files(directory) if not name.startswith(derived)]
     if changed or foreign:

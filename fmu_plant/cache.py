@@ -144,7 +144,8 @@ def _record_path(path: Path) -> Path:
     return path.with_name(path.name + RECORD_SUFFIX)
 
 
-def _digest(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """SHA-256 (hex) of a file's content, read in 1 MiB chunks."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -159,7 +160,7 @@ def record_entry(path: Path) -> None:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{record.name}.", dir=path.parent)
         with os.fdopen(fd, "w") as f:
-            f.write(f"{path.stat().st_size} {_digest(path)}\n")
+            f.write(f"{path.stat().st_size} {file_sha256(path)}\n")
         os.replace(tmp, record)
     except OSError:
         pass
@@ -210,7 +211,7 @@ def entry_valid(path: Path) -> bool:
                 problem = f"unreadable record {record.name}"
             elif int(fields[0]) != size:
                 problem = f"{size} bytes, expected {fields[0]}"
-            elif _digest(path) != fields[1]:
+            elif file_sha256(path) != fields[1]:
                 problem = "content does not match its SHA-256"
         else:
             problem = _structure_problem(path)

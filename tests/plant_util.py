@@ -79,3 +79,15 @@ def run_fmu(
             block.do_step(k * dt, dt)
             rows.append(block.get_outputs().copy())
     return np.array(rows)
+
+
+def closed_loop_summary(scn, controller: str | None = None) -> dict:
+    """Run ``scn`` (without its baseline, writing nothing) and return its summary metrics."""
+    from cosim.metrics import summarize
+    from cosim.run import assemble, metric_spec, plant_fmu_path, run_assembly
+
+    kind = controller or scn.data["controller"]["type"]
+    asm = assemble(scn, kind, plant_fmu_path(scn))
+    res = run_assembly(asm, scn, kind, show_progress=False)
+    assert res.completed, res.message
+    return summarize(res.names, res.data, metric_spec(asm.meta, scn))

@@ -14,9 +14,8 @@ import pytest
 
 from controllers.block import Block
 from cosim.master import Connection, Master, WiringError
-from cosim.metrics import summarize
 from cosim.recorder import read_results_csv
-from cosim.run import assemble, metric_spec, plant_fmu_path, run_assembly
+from cosim.run import assemble
 from cosim.scenario import ScenarioError, load, parse_set
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -254,12 +253,11 @@ def test_divergence_stops_with_a_message_and_keeps_the_record(tmp_path):
 
 
 def _run(mass: float, controller: str = "dsmc", estimation: bool = True, scenario: str = "paper-table3") -> dict:
-    scn = load(scenario, {"plant": {"parameters": {"object.m": mass}}, "controller": {"compare_conventional": False},
-                          "load_estimation": {"enabled": estimation}})
-    asm = assemble(scn, controller, plant_fmu_path(scn))
-    res = run_assembly(asm, scn, controller, show_progress=False)
-    assert res.completed, res.message
-    return summarize(res.names, res.data, metric_spec(asm.meta, scn))
+    from plant_util import closed_loop_summary
+
+    return closed_loop_summary(load(scenario, {"plant": {"parameters": {"object.m": mass}},
+                                               "controller": {"compare_conventional": False},
+                                               "load_estimation": {"enabled": estimation}}), controller)
 
 
 @pytest.mark.slow

@@ -231,17 +231,12 @@ def test_run_arm_model_distributed_alone_meets_the_issue(tmp_path, scenario) -> 
 
 
 def _distributed(overrides: dict) -> dict:
-    from cosim.metrics import summarize
-    from cosim.run import assemble, metric_spec, run_assembly
+    from plant_util import closed_loop_summary
 
     base = {"plant": {"arm_model": "distributed"}, "controller": {"compare_conventional": False}}
     for key, value in overrides.items():
         base.setdefault(key, {}).update(value)
-    scn = load("paper", base)
-    asm = assemble(scn)
-    res = run_assembly(asm, scn, "test", show_progress=False)
-    assert res.completed, res.message
-    return summarize(res.names, res.data, metric_spec(asm.meta, scn))
+    return closed_loop_summary(load("paper", base))
 
 
 @pytest.mark.slow

@@ -233,15 +233,11 @@ def test_paper_run_meets_the_papers_claims(paper_run):
 
 
 def _paper_summary(mass: float, estimation: bool) -> dict:
-    from cosim.metrics import summarize
-    from cosim.run import assemble, metric_spec, plant_fmu_path, run_assembly
+    from plant_util import closed_loop_summary
 
-    scn = load("paper", {"plant": {"parameters": {"object.m": mass}}, "controller": {"compare_conventional": False},
-                         "load_estimation": {"enabled": estimation}})
-    asm = assemble(scn, "dsmc", plant_fmu_path(scn))
-    res = run_assembly(asm, scn, "dsmc", show_progress=False)
-    assert res.completed, res.message
-    return summarize(res.names, res.data, metric_spec(asm.meta, scn))
+    return closed_loop_summary(load("paper", {"plant": {"parameters": {"object.m": mass}},
+                                              "controller": {"compare_conventional": False},
+                                              "load_estimation": {"enabled": estimation}}))
 
 
 @pytest.mark.slow
