@@ -163,24 +163,27 @@ def block_configs(scn: Scenario) -> BlockConfigs:
     return BlockConfigs(traj_cfg, force_cfg, gains, load_cfg, plant_q0, arm_cfg)
 
 
-def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None = None) -> Assembly:
-    """Build the plant, the Python blocks and their wiring for ``scn``."""
+def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None = None,
+             configs: BlockConfigs | None = None) -> Assembly:
+    """Build the plant, the Python blocks and their wiring for ``scn``.
+
+    ``configs`` are ``block_configs(scn)`` when the caller has them already (they are built otherwise).
+    """
     from controllers.dsmc import ConventionalController, DsmcController
     from controllers.force_distribution import ForceDistribution
     from controllers.load_estimation import LoadEstimator
     from controllers.trajectory import TrajectoryBlock
+    from cosim.user_blocks import is_user_type
 
     d = scn.data
     sim, plant_cfg = d["simulation"], d["plant"]
     k, n = plant_cfg["arms"], plant_cfg["segments"]
     length = d["object"]["length"]
     kind = controller or d["controller"]["type"]
-    from cosim.user_blocks import is_user_type
-
     if kind not in ("dsmc", "conventional") and not is_user_type(kind):
         raise ScenarioError(f"controller: expected 'dsmc', 'conventional' or 'module:Class', got {kind!r}")
 
-    configs = block_configs(scn)
+    configs = configs or block_configs(scn)
     traj_cfg, force_cfg, gains = configs.trajectory, configs.force, configs.gains
     metrics = d["metrics"]
 
@@ -532,7 +535,7 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
                 configs = block_configs(scn)
                 check_plant_parameters(plant_parameters(scn, configs), fmu, scn)
                 check_output_interval(scn)
-                asm = assemble(scn, kind, fmu)
+                asm = assemble(scn, kind, fmu, configs)
                 check_record_size(asm)
         except Interrupted as exc:
             raise Interrupted(exc.signame, f"interrupted before the simulation started; nothing was written "
@@ -551,7 +554,7 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
             what = (f"the {name} run stopped at t = {summary['simulated_time_s']:.3f} s" if not summary["completed"]
                     else f"the {name} run is complete, nothing after it was done")
         elif kind != "conventional" and scn.data["controller"]["compare_conventional"]:
-            summary.update(_run_baseline(scn, fmu, spec, work, show_progress, stop))
+            summary.update(_run_baseline(scn, fmu, configs, spec, work, show_progress, stop))
             baseline = summary["conventional"]
             if baseline is None:
                 what = f"the {name} run is complete, the conventional baseline did not start"
@@ -580,12 +583,12 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     return summary
 
 
-def _run_baseline(scn: Scenario, fmu: Path, spec: MetricSpec, work: Path, show_progress: bool,
-                  stop: StopRequest) -> dict[str, Any]:
+def _run_baseline(scn: Scenario, fmu: Path, configs: BlockConfigs, spec: MetricSpec, work: Path,
+                  show_progress: bool, stop: StopRequest) -> dict[str, Any]:
     """Run and save the conventional baseline into ``work/conventional``; the keys it adds to the summary."""
     try:
         with stop.immediate():
-            base_asm = assemble(scn, "conventional", fmu)
+            base_asm = assemble(scn, "conventional", fmu, configs)
     except Interrupted:
         return {"reach_time_conventional_s": None, "conventional": None}
     base_res = run_assembly(base_asm, scn, "conventional run", show_progress, stop)
