@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import logging
 import tempfile
 from pathlib import Path
 
@@ -26,6 +27,7 @@ import numpy as np
 from fmu_plant.cache import cache_root, compile_shared, content_key, entry_valid
 
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+_log = logging.getLogger("tentacle_cosim.build")  # status lines (see cosim.progress)
 
 
 class CompiledFunction:
@@ -52,6 +54,7 @@ class CompiledFunction:
             key = content_key([code, "compiled-function-v1"])
             lib_path = cache_root() / "functions" / f"{self.name}-{key}.so"
             if not entry_valid(lib_path):  # absent, or corrupt (reported and removed): build it
+                _log.info("%s: generated C with CasADi", self.name)
                 compile_shared([source], lib_path)
         self._lib = ctypes.CDLL(str(lib_path))
         self._fn = getattr(self._lib, self.name)

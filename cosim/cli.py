@@ -7,6 +7,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from cosim.progress import show_status, status_logger
+
+_log = status_logger(__name__)
+
 
 class CliError(ValueError):
     """A command-line value is not acceptable."""
@@ -53,9 +57,7 @@ def _cmd_build_fmu(args: argparse.Namespace) -> int:
 
     check_writable()
     spec = ModelSpec(n_arms=args.arms, n_segments=args.segments, arm_model=args.arm_model)
-    if not args.quiet:
-        print(f"building FMI {args.fmi} plant: {spec.n_arms} x {spec.n_segments} {spec.arm_model} ...",
-              file=sys.stderr)
+    _log.info("building FMI %s plant: %d x %d %s ...", args.fmi, spec.n_arms, spec.n_segments, spec.arm_model)
     built = build_fmu(spec, args.fmi, Path(args.output) if args.output else None, force=args.force)
     state = "from cache" if built.cached else f"built in {built.build_seconds:.1f} s"
     print(f"{built.path} ({state})")
@@ -85,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="elements per arm, 1..50")
     b.add_argument("-o", "--output", metavar="FILE", help="copy the FMU to this file path")
     b.add_argument("--force", action="store_true", help="rebuild even if cached")
-    b.add_argument("-q", "--quiet", action="store_true")
+    b.add_argument("-q", "--quiet", action="store_true", help="no status lines")
     b.set_defaults(func=_cmd_build_fmu)
 
     _add_later_commands(sub)
@@ -108,6 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         command = args.command
+        show_status(not getattr(args, "quiet", False))  # status lines on a terminal, unless --quiet
         return int(args.func(args) or 0)
     except KeyboardInterrupt as exc:
         signame = getattr(exc, "signame", "SIGINT")

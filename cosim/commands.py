@@ -21,7 +21,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scn = load(args.scenario, overrides)  # every error is raised here, before anything runs
     out = Path(args.out)
     with StopRequest() as stop:
-        summary = run_scenario(scn, out, show_progress=not args.quiet, figures=not args.no_figures, stop=stop)
+        summary = run_scenario(scn, out, show_progress=not args.quiet, figures=not args.no_figures, stop=stop,
+                               figure_worker=True)
     if summary.get("interrupted"):
         print(f"tentacle-cosim run: interrupted by {summary.get('interrupted_by')}: {summary.get('interruption')}; "
               f"what was recorded is in {out}/ (summary.json: \"interrupted\": true)", file=sys.stderr)
@@ -49,9 +50,9 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from cosim.figures import render_all
     from cosim.interrupt import Interrupted
     from cosim.outdir import DirectoryLock, check_run, read_manifest, remove_temporaries, write_manifest
+    from cosim.rendering import FigureWorker, render_all
 
     directory = Path(args.directory)
     if not (directory / "results.csv").is_file():
@@ -62,14 +63,21 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         check_run(directory, derived=FIGURES)
     lock = DirectoryLock(directory.absolute())
     lock.acquire(str(directory))
+    worker = FigureWorker.start()
     try:
-        paths = render_all(directory, with_animation=not args.no_animation)
+        paths = render_all(directory, with_animation=not args.no_animation, worker=worker)
         if manifest is not None:
             write_manifest(directory, manifest.get("run_id", ""))
-    except Interrupted:
-        remove_temporaries(directory)
+    except BaseException as exc:
+        if worker is not None:
+            worker.close(wait=False)
+            worker = None
+        if isinstance(exc, Interrupted):
+            remove_temporaries(directory)
         raise
     finally:
+        if worker is not None:
+            worker.close()
         lock.release()
     for p in paths:
         print(p)
@@ -99,7 +107,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--controller", choices=["dsmc", "conventional"], help="override controller.type")
     r.add_argument("--arm-model", choices=["lightweight", "distributed"], help="override plant.arm_model")
     r.add_argument("--no-figures", action="store_true", help="skip the figures and the animation")
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar or status lines")
     r.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios", allow_abbrev=False,
@@ -115,6 +123,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog="exit status: 0 rendered, 2 not a run directory or files from different runs, 130 interrupted.")
     p.add_argument("directory", help="a directory written by 'tentacle-cosim run'")
     p.add_argument("--no-animation", action="store_true")
+    p.add_argument("-q", "--quiet", action="store_true", help="no status lines")
     p.set_defaults(func=_cmd_plot)
 
     import importlib.util

@@ -7,6 +7,7 @@ again without re-running.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -18,18 +19,24 @@ import matplotlib.ticker
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib import animation  # noqa: E402
 
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
+from cosim.progress import shown_path, status_logger  # noqa: E402
 from cosim.recorder import read_results_csv  # noqa: E402
+
+_log = status_logger(__name__)
 
 
 class Results:
-    """A saved run: columns by name, plus the run's metadata from summary.json."""
+    """A saved run: columns by name, plus the run's metadata from summary.json.
 
-    def __init__(self, directory: Path) -> None:
+    ``table`` (names, rows) is the content of ``results.csv`` when the caller has it
+    in memory (``tentacle-cosim run`` does); otherwise the file is read.
+    """
+
+    def __init__(self, directory: Path, table: tuple[list[str], np.ndarray] | None = None) -> None:
         self.directory = Path(directory)
-        self.names, self.data = read_results_csv(self.directory)
+        self.names, self.data = table if table is not None else read_results_csv(self.directory)
         summary_path = self.directory / "summary.json"
         self.summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         self.meta: dict[str, Any] = self.summary.get("meta", {})
@@ -45,12 +52,11 @@ class Results:
 def _save(fig: plt.Figure, path: Path) -> Path:
     from cosim.recorder import write_atomic
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=110)  # the constrained layout fills the figure: no "tight" pass
     plt.close(fig)
-    write_atomic(path, tmp.read_bytes())
-    tmp.unlink()
+    write_atomic(path, buffer.getvalue())
+    _log.info("wrote %s", shown_path(path))
     return path
 
 
@@ -412,7 +418,14 @@ def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
     return np.vstack([base, base + np.cumsum(steps, axis=0)])
 
 
-def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, animation.FuncAnimation]:
+class AnimationFrames:
+    """The moving artists of :func:`animation_figure` and how to pose them for frame ``f``."""
+
+    def __init__(self, artists: list[Any], draw: Any, count: int) -> None:
+        self.artists, self.draw, self.count = artists, draw, count
+
+
+def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, AnimationFrames]:
     """The arms and the object over the run: arms labelled at their bases, axes cropped to what moves."""
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
@@ -440,12 +453,13 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, animatio
     ax.set_ylabel("z [m]")
     ax.plot(r["trajectory.object.x_d"], r["trajectory.object.z_d"], "k:", lw=0.8, label="desired object path")
     colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
-    arms = []
+    arms, bases = [], []
     for j in range(1, n_arms + 1):
         color = colors[(j - 1) % 4]
         base = _arm_points(r, j, 0)[0]
         arms.append(ax.plot([], [], "o-", ms=3, lw=2, color=color, label=f"arm {j}")[0])
-        ax.plot(base[0], base[1], "s", ms=9, color="0.2", zorder=5, gid=f"base{j}")
+        # moving with the arms (drawn each frame, after them): the arms' lines must not cover the bases
+        bases.append(ax.plot(base[0], base[1], "s", ms=9, color="0.2", zorder=5, gid=f"base{j}")[0])
         ax.annotate(f"arm {j} base", base, xytext=(0, -11), textcoords="offset points", ha="center", va="top",
                     fontsize=8, color=color, zorder=6, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
     body, = ax.plot([], [], "-", color="k", lw=5, solid_capstyle="butt", label="object")
@@ -464,51 +478,48 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, animatio
         return [*arms, body, title]
 
     draw(0)
-    return fig, animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
+    moving = sorted([*arms, body, *bases, title], key=lambda a: a.get_zorder())
+    return fig, AnimationFrames(moving, draw, len(idx))
 
 
-def animate(r: Results, out: Path, frames: int = 80) -> Path:
-    """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`."""
+def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
+    """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`.
+
+    The still part (axes, grid, path, bases, legend) is drawn once; each frame
+    restores it and draws only the arms, the object and the time (blitting), and
+    all frames share one palette (made from the first, middle and last frame), so
+    a frame costs a few milliseconds instead of a full figure render.
+    """
+    from PIL import Image
+
     fig, anim = animation_figure(r, frames)
+    try:
+        for artist in anim.artists:
+            artist.set_animated(True)
+        canvas = fig.canvas
+        canvas.draw()
+        background = canvas.copy_from_bbox(fig.bbox)
+        images = []
+        for f in range(anim.count):
+            canvas.restore_region(background)
+            anim.draw(f)
+            for artist in anim.artists:
+                fig.draw_artist(artist)
+            images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy()))
+    finally:
+        plt.close(fig)
+    samples = [images[0], images[len(images) // 2], images[-1]]
+    width, height = images[0].size
+    strip = Image.new("RGB", (width, height * len(samples)))
+    for i, im in enumerate(samples):
+        strip.paste(im, (0, i * height))
+    palette = strip.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+    indexed = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
     path = out / "animation.gif"
     tmp = path.with_name(".animation.tmp.gif")
-    anim.save(tmp, writer=animation.PillowWriter(fps=12))
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        indexed[0].save(tmp, save_all=True, append_images=indexed[1:], duration=round(1000 / fps), loop=0)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
-
-
-def render_all(directory: Path, with_animation: bool = True) -> list[Path]:
-    """Render every figure of the run saved in ``directory`` into ``directory/figures``."""
-    directory = Path(directory)
-    main = Results(directory)
-    out = directory / "figures"
-    paths: list[Path] = []
-    controller = main.meta.get("controller", "dsmc")
-    j, i = _element(main.meta)
-    if main.has(f"controller.arm{j}.k[{i}]"):
-        paths.append(fig_gain(main, out))
-    # A user's controller (controller.type = "module:Class") need not publish e and de: no Figs. 9 and 11 then.
-    has_errors = main.has(f"controller.arm{j}.e[{i}]") and main.has(f"controller.arm{j}.de[{i}]")
-    if has_errors:
-        paths.append(fig_errors(main, out))
-    baseline_dir = directory / "conventional"
-    base = None
-    if controller != "conventional" and (baseline_dir / "results.csv").exists():
-        base = Results(baseline_dir)
-        base.meta = {**main.meta, **base.meta}
-    if controller == "conventional":
-        paths.append(fig_phase(main, out, "conventional controller", "fig10_phase_conventional.png", 10))
-    else:
-        limits = phase_limits(main, base) if base is not None and has_errors else None
-        if has_errors:
-            paths.append(fig_phase(main, out, "DSMC", "fig11_phase_dsmc.png", 11, limits))
-        if base is not None:
-            paths.append(fig_phase(base, out, "conventional controller", "fig10_phase_conventional.png", 10, limits))
-    paths.append(fig_object_path(main, out, base))
-    paths.append(fig_forces(main, out))
-    if main.has(MASS_ESTIMATE):
-        paths.append(fig_mass_estimate(main, out))
-    if with_animation:
-        paths.append(animate(main, directory))
-    return paths

@@ -57,13 +57,19 @@ def _plain(obj: Any) -> Any:
 CSV_CHUNK_ROWS = 4096
 
 
-def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str], data: np.ndarray) -> None:
+def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str], data: np.ndarray,
+                      digits: int = 17) -> None:
     """Write ``results.csv`` (time first) and ``results.units.json``.
+
+    Numbers have ``digits`` significant digits (``%.{digits}g``; 17 writes every
+    double exactly).
 
     The table is formatted in chunks of :data:`CSV_CHUNK_ROWS` rows straight into a
     temporary file that is renamed into place, so writing adds the text of one chunk
     to memory, not the text of the whole table.
     """
+    if isinstance(digits, bool) or not isinstance(digits, int) or not 1 <= digits <= 17:
+        raise ValueError(f"digits: expected an integer 1..17, got {digits!r}")
     path = Path(directory) / "results.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -74,7 +80,7 @@ def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str
             csv.writer(header, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n").writerow(["time", *names])
             f.write(header.getvalue())
             for start in range(0, len(data), CSV_CHUNK_ROWS):
-                np.savetxt(f, data[start:start + CSV_CHUNK_ROWS], delimiter=",", fmt="%.17g")
+                np.savetxt(f, data[start:start + CSV_CHUNK_ROWS], delimiter=",", fmt=f"%.{digits}g")
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

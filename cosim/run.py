@@ -9,8 +9,6 @@ from __future__ import annotations
 import functools
 import math
 import shutil
-import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,10 +21,13 @@ from cosim.fmu_block import FmuBlock
 from cosim.interrupt import Interrupted, StopRequest
 from cosim.master import Connection, Master, RunResult
 from cosim.metrics import MetricSpec, summarize
+from cosim.progress import PhaseTimer, Progress, shown_path, status_logger
 from cosim.recorder import write_atomic, write_json, write_results_csv
 from cosim.scenario import Scenario, ScenarioError
 
 PLANT, TRAJECTORY, LOAD, FORCE, CONTROLLER = "plant", "trajectory", "load", "force", "controller"
+
+_log = status_logger(__name__)
 
 
 @dataclass
@@ -340,32 +341,6 @@ def divergence_check(master: Master, max_drift: float) -> Callable[[int, np.ndar
     return check
 
 
-class Progress:
-    """A one-line progress bar on stderr (quiet when not a terminal, except at the end)."""
-
-    def __init__(self, label: str, enabled: bool = True) -> None:
-        self.label, self.enabled = label, enabled
-        self.tty = sys.stderr.isatty()
-        self.started = time.perf_counter()
-        self.last = -1
-
-    def __call__(self, fraction: float) -> None:
-        if not self.enabled:
-            return
-        pct = int(fraction * 100)
-        if pct == self.last or (not self.tty and pct % 25):
-            return
-        self.last = pct
-        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        elapsed = time.perf_counter() - self.started
-        end = "\r" if self.tty else "\n"
-        print(f"{self.label} [{bar}] {pct:3d}% {elapsed:5.1f} s", end=end, file=sys.stderr, flush=True)
-
-    def done(self, message: str) -> None:
-        if self.enabled:
-            print(f"{self.label}: {message}" + " " * 20, file=sys.stderr, flush=True)
-
-
 #: The recorded table of one simulation is held in memory (the metrics and figures need all of it):
 #: a run whose table would exceed this many bytes is refused before it starts.
 MAX_RECORD_BYTES = 1 << 30
@@ -440,25 +415,35 @@ def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool =
     result = asm.master.run(asm.stop, progress=progress, check=check)
     if stop is None or stop.signame is None:
         progress.done(result.message)
-    elif progress.tty and show_progress:
-        print(file=sys.stderr)  # end the progress bar's line
+    else:
+        progress.end_line()
     return result
 
 
 def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, metrics: MetricSpec,
-             extra: dict[str, Any] | None = None) -> dict[str, Any]:
+             extra: dict[str, Any] | None = None, timer: PhaseTimer | None = None,
+             tables: dict[Path, tuple[list[str], np.ndarray]] | None = None) -> dict[str, Any]:
     """Write results.csv, results.units.json, scenario.toml and summary.json into ``out``.
 
     The metrics are computed from every communication step; ``results.csv`` (and
-    the figures drawn from it) holds the rows at ``output.interval``.
+    the figures drawn from it) holds the rows at ``output.interval``. ``timer``
+    gets the phases ``metrics`` and ``csv``; ``tables`` (when given) gets the rows of
+    ``results.csv`` under ``out``, for :func:`cosim.figures.render_all`.
     """
+    timer = timer or PhaseTimer()
     out.mkdir(parents=True, exist_ok=True)
     out_cfg = scn.data["output"]
     rows = output_rows(result.data[:, 0], float(scn.data["simulation"]["step"]), float(out_cfg["interval"]),
                        float(out_cfg["every_step_until"]))
-    write_results_csv(out, result.names, result.units, result.data[rows])
-    write_atomic(out / "scenario.toml", f"# scenario as run (from {scn.source})\n" + scn.to_toml())
-    summary: dict[str, Any] = summarize(result.names, result.data, metrics) if len(result.data) > 1 else {}
+    with timer.phase("csv"):
+        _log.info("writing %s (%d rows x %d columns) ...", shown_path(out / "results.csv"), len(rows),
+                  len(result.names) + 1)
+        write_results_csv(out, result.names, result.units, result.data[rows], digits=int(out_cfg["digits"]))
+        write_atomic(out / "scenario.toml", f"# scenario as run (from {scn.source})\n" + scn.to_toml())
+    if tables is not None:
+        tables[out] = (list(result.names), result.data[rows])
+    with timer.phase("metrics"):
+        summary: dict[str, Any] = summarize(result.names, result.data, metrics) if len(result.data) > 1 else {}
     simulated = float(result.data[-1, 0] - result.data[0, 0]) if len(result.data) > 1 else 0.0
     summary.update({
         "completed": result.completed,
@@ -511,7 +496,8 @@ def metric_spec(meta: dict[str, Any], scn: Scenario) -> MetricSpec:
 
 
 def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_progress: bool = True,
-                 figures: bool = True, stop: StopRequest | None = None) -> dict[str, Any]:
+                 figures: bool = True, stop: StopRequest | None = None,
+                 figure_worker: bool = False) -> dict[str, Any]:
     """Run a scenario (and its conventional baseline when asked) and write everything into ``out``.
 
     The run is written into a temporary directory beside ``out`` and renamed into
@@ -521,15 +507,42 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     saved with ``"interrupted": true``; a finished DSMC run is kept when the
     baseline is interrupted. Interrupted before the first step, nothing is
     written and :class:`~cosim.interrupt.Interrupted` is raised.
-    """
-    from cosim.outdir import RunDirectory
 
+    ``figure_worker=True`` renders a share of the figures in a second process
+    (:class:`cosim.rendering.FigureWorker`, started before the build so that its
+    imports overlap the simulations). It is started with ``spawn``, which imports
+    the caller's ``__main__`` again: the CLI asks for it; a script that does should
+    guard its entry point with ``if __name__ == "__main__":``.
+    """
     stop = stop or StopRequest()  # not installed: never records a signal
     kind = controller or scn.data["controller"]["type"]
+    timer = PhaseTimer()
+    tables: dict[Path, tuple[list[str], np.ndarray]] = {}  # the rows of results.csv, for the figures
+    worker = None
+    if figures and figure_worker:
+        from cosim.rendering import FigureWorker
+
+        worker = FigureWorker.start()  # its imports overlap the build and the simulations
+    try:
+        summary = _run_scenario(scn, out, kind, show_progress, figures, stop, timer, tables, worker)
+    except BaseException:
+        if worker is not None:
+            worker.close(wait=False)
+        raise
+    if worker is not None:
+        worker.close()
+    return summary
+
+
+def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figures: bool, stop: StopRequest,
+                  timer: PhaseTimer, tables: dict[Path, tuple[list[str], np.ndarray]],
+                  worker: Any) -> dict[str, Any]:
+    from cosim.outdir import RunDirectory
+
     with RunDirectory(Path(out)) as target:
         work = target.path
         try:
-            with stop.immediate():
+            with stop.immediate(), timer.phase("build"):
                 verify_build_cache()
                 fmu = plant_fmu_path(scn)
                 configs = block_configs(scn)
@@ -543,10 +556,11 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
         spec = metric_spec(asm.meta, scn)
         label = kind if kind in ("dsmc", "conventional") else "user"  # reach_time_user_s for a user's controller
         name = kind.rpartition(":")[2]  # a user's controller by its class name
-        result = run_assembly(asm, scn, f"{name} run", show_progress, stop)
+        with timer.phase("simulation"):
+            result = run_assembly(asm, scn, f"{name} run", show_progress, stop)
         has_data = len(result.data) > 1
         # Saved at once: a finished run is kept whatever happens to the baseline.
-        summary = save_run(work, result, asm.meta, scn, spec)
+        summary = save_run(work, result, asm.meta, scn, spec, timer=timer, tables=tables)
         summary[f"reach_time_{label}_s"] = summary.get("reach_time_s")
         del result, asm
         what = None  # what a signal cut short, if anything
@@ -554,7 +568,7 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
             what = (f"the {name} run stopped at t = {summary['simulated_time_s']:.3f} s" if not summary["completed"]
                     else f"the {name} run is complete, nothing after it was done")
         elif kind != "conventional" and scn.data["controller"]["compare_conventional"]:
-            summary.update(_run_baseline(scn, fmu, configs, spec, work, show_progress, stop))
+            summary.update(_run_baseline(scn, fmu, configs, spec, work, show_progress, stop, timer, tables))
             baseline = summary["conventional"]
             if baseline is None:
                 what = f"the {name} run is complete, the conventional baseline did not start"
@@ -563,11 +577,12 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
                         f"t = {baseline['simulated_time_s']:.3f} s")
         figures_done = False
         if figures and has_data and what is None:
-            from cosim.figures import render_all
+            from cosim.rendering import render_all
 
             try:
                 with stop.immediate():
-                    render_all(work, with_animation=bool(scn.data["output"]["animation"]))
+                    render_all(work, with_animation=bool(scn.data["output"]["animation"]), tables=tables,
+                               timer=timer, worker=worker)
                 figures_done = True
             except Interrupted:
                 shutil.rmtree(work / "figures", ignore_errors=True)
@@ -578,23 +593,26 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
             summary["interrupted_by"] = stop.signame
             summary["interruption"] = what
         summary["figures"] = figures_done
+        summary["timings_s"] = dict(timer.seconds)  # where this command's time went, by phase (wall s)
         write_json(work / "summary.json", summary)
         target.commit()
     return summary
 
 
 def _run_baseline(scn: Scenario, fmu: Path, configs: BlockConfigs, spec: MetricSpec, work: Path,
-                  show_progress: bool, stop: StopRequest) -> dict[str, Any]:
+                  show_progress: bool, stop: StopRequest, timer: PhaseTimer,
+                  tables: dict[Path, tuple[list[str], np.ndarray]]) -> dict[str, Any]:
     """Run and save the conventional baseline into ``work/conventional``; the keys it adds to the summary."""
     try:
-        with stop.immediate():
+        with stop.immediate(), timer.phase("build"):
             base_asm = assemble(scn, "conventional", fmu, configs)
     except Interrupted:
         return {"reach_time_conventional_s": None, "conventional": None}
-    base_res = run_assembly(base_asm, scn, "conventional run", show_progress, stop)
+    with timer.phase("simulation"):
+        base_res = run_assembly(base_asm, scn, "conventional run", show_progress, stop)
     interrupted = stop.signame is not None
     baseline = save_run(work / "conventional", base_res, base_asm.meta, scn, spec,
-                        extra={"interrupted": interrupted})
+                        extra={"interrupted": interrupted}, timer=timer, tables=tables)
     return {"reach_time_conventional_s": baseline.get("reach_time_s"),
             "conventional": {k: v for k, v in baseline.items() if k != "meta"}}
 

@@ -130,6 +130,7 @@ SCHEMA: dict[str, dict[str, _Check]] = {
         "animation": (bool, lambda v: True, "true or false"),
         "interval": (_NUM, _range(0, 1e3), "an output interval in [0, 1000] s (0: every communication step)"),
         "every_step_until": (_NUM, _range(0, None), "a time >= 0 in s up to which every step is written"),
+        "digits": (int, _range(6, 17), "an integer 6..17 (significant digits of results.csv; 17: exact)"),
     },
     "analysis": {
         "h": ((int, float, list), lambda v: _finite_numbers(v, depth=2),

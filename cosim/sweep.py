@@ -115,8 +115,11 @@ from typing import Any
 
 import numpy as np
 
+from cosim.progress import status_logger
 from cosim.recorder import write_atomic, write_json
 from cosim.scenario import SCHEMA, Scenario, ScenarioError, key_target, load, parse_set
+
+_log = status_logger(__name__)
 
 TABLE, UNITS, DEFINITION, FIGURE, RUNS = "sweep.csv", "sweep.units.json", "sweep.json", "sweep.png", "runs"
 STATUSES = ("ok", "diverged", "failed")
@@ -1027,7 +1030,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
     -------
     SweepReport
     """
-    from cosim.run import Progress
+    from cosim.progress import Progress
 
     out = Path(out)
     previous = _previous(out, plan)
@@ -1051,9 +1054,8 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
     cluster = None
     if pending:  # the cluster first: a scheduler that cannot be reached writes nothing
         n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
-        if scheduler:  # also with -q: the wait that follows may be long
-            print(f"sweep: connecting to {scheduler} (timeout {connect_timeout:g} s) ...", file=sys.stderr,
-                  flush=True)
+        if scheduler:
+            _log.info("sweep: connecting to %s (timeout %g s) ...", scheduler, connect_timeout)
         cluster = _Cluster(scheduler, n_local, connect_timeout)
         label = cluster.label
         try:
@@ -1074,8 +1076,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
         write_json(out / DEFINITION, {**definition, "status": "running", "cluster": label})
         write_table(out, plan.keys, list(rows.values()))
         if cluster is not None:
-            if show_progress:
-                print(f"sweep: {len(pending)} of {len(plan.points)} points to run on {label}", file=sys.stderr)
+            _log.info("sweep: %d of %d points to run on %s", len(pending), len(plan.points), label)
             try:
                 _execute(cluster.client, plan, pending, rows, out, retries, keep_runs, progress, on_result)
             except KeyboardInterrupt:
@@ -1136,8 +1137,7 @@ def _execute(client: Any, plan: SweepPlan, pending: Sequence[Point], rows: dict[
                 last_write = now
             fut.release()
             progress.label = f"sweep {done}/{len(pending)}"
-            # Off a terminal Progress prints only at multiples of 25 %: report each quarter crossed.
-            progress(done / len(pending) if progress.tty else math.floor(4 * done / len(pending)) / 4)
+            progress(done / len(pending))
             if on_result is not None:
                 on_result(row)
     except BaseException:
@@ -1445,5 +1445,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--retries", type=int_option("--retries", 0), default=2,
                    help="Dask retries of a run whose worker hit an environmental error (default 2)")
     s.add_argument("--no-figure", action="store_true", help="skip sweep.png")
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar or status lines")
     s.set_defaults(func=_cmd_sweep)

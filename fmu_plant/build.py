@@ -9,6 +9,7 @@ build cache. A second call with the same content returns the cached FMU.
 
 from __future__ import annotations
 
+import logging
 import os
 import platform
 import shutil
@@ -46,6 +47,8 @@ from fmu_plant.variables import (
     variable_table,
     xml_attributes,
 )
+
+_log = logging.getLogger("tentacle_cosim.build")  # status lines (see cosim.progress)
 
 MODEL_IDENTIFIER = "TentaclePlant"
 GENERATOR = "tentacle-cosim 0.1.0"
@@ -278,6 +281,7 @@ def build_fmu(
     model = PlantModel(spec)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
+        _log.info("plant FMU: generating the model's C with CasADi ...")
         sizes = generate_model_functions(model, tmp)
         generated = (tmp / "model_functions.c").read_text()
         wrapper = {name: _c_source(name) for name in WRAPPER_SOURCES[fmi_version] + HEADERS}
@@ -313,6 +317,7 @@ def build_fmu(
             compile_shared([tmp / s for s in sources], lib, include_dirs, hidden=True, extra_flags=extra_flags)
             _zip_fmu(cached_path, md, lib, tmp, sources, fmi_version)
             record_entry(cached_path)
+            _log.info("plant FMU: packaged %s in %.1f s", cached_path.name, time.perf_counter() - started)
     if output is not None:
         output = Path(output)
         output.parent.mkdir(parents=True, exist_ok=True)

@@ -16,15 +16,20 @@ file's extent) and then recorded.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 import struct
 import subprocess
 import sys
 import tempfile
+import time
 import zipfile
 from collections.abc import Iterable
 from pathlib import Path
+
+# Status lines on the toolchain's logger (printed on a terminal by the CLI; see cosim.progress).
+_log = logging.getLogger("tentacle_cosim.build")
 
 RECORD_SUFFIX = ".sha256"
 
@@ -96,6 +101,9 @@ def compile_shared(
     cmd += list(extra_flags)
     cmd += [f"-I{d}" for d in include_dirs]
     cmd += [str(s) for s in sources] + ["-o", tmp, "-lm"]
+    kib = sum(Path(s).stat().st_size for s in sources) / 1024
+    _log.info("compiling %s (%.0f KiB of C) ...", output.name, kib)
+    started = time.perf_counter()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True)
     except BaseException:  # interrupted: leave no temporary file in the cache
@@ -105,6 +113,7 @@ def compile_shared(
         os.unlink(tmp)
         raise BuildError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
     os.replace(tmp, output)
+    _log.info("compiled %s in %.1f s", output.name, time.perf_counter() - started)
     if _in_cache(output):
         record_entry(output)
 

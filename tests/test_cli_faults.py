@@ -43,12 +43,20 @@ def cli(*args: str, cache: Path | None = None, timeout: float = 300) -> subproce
 
 
 class Running:
-    """A CLI process whose stderr is read line by line, so that a test can act on a given line."""
+    """A CLI process whose stderr is a terminal (a pseudo-terminal) read line by line, as a user sees it.
+
+    Off a terminal the CLI prints no progress; on one it draws the bars (ended by a
+    carriage return) and the status lines, so that a test can act on a given line.
+    """
 
     def __init__(self, *args: str, cache: Path | None = None, group: bool = False) -> None:
+        import pty
+
+        self._fd, tty = pty.openpty()
         self.proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, cwd=ROOT, env=_env(cache),
+                                     stderr=tty, stdin=subprocess.DEVNULL, text=True, cwd=ROOT, env=_env(cache),
                                      start_new_session=group)
+        os.close(tty)
         self.lines: list[str] = []
         self._seen = threading.Condition()
         self.stdout = ""
@@ -56,11 +64,23 @@ class Running:
         self._reader.start()
 
     def _read(self) -> None:
-        for line in self.proc.stderr:
+        pending = ""
+        while True:
+            try:
+                chunk = os.read(self._fd, 4096)
+            except OSError:  # EIO: the process closed its end
+                chunk = b""
+            if not chunk:
+                break
+            pending += chunk.decode(errors="replace")
+            *complete, pending = re.split(r"\r\n|\r|\n", pending)
             with self._seen:
-                self.lines.append(line)
+                self.lines += [line + "\n" for line in complete]
                 self._seen.notify_all()
+        os.close(self._fd)
         with self._seen:
+            if pending:
+                self.lines.append(pending)
             self.lines.append("")  # end of stream
             self._seen.notify_all()
 
@@ -79,10 +99,14 @@ class Running:
         return rc, "".join(self.lines)
 
 
+#: The progress bars and status lines a terminal gets (cosim.progress); what is left are results and errors.
+PROGRESS = re.compile(r"(dsmc|conventional) run[ :]|sweep[ :\d]|building FMI|plant FMU: |compil(ing|ed) |"
+                      r"\S+: generated C|writing |wrote |rendering ")
+
+
 def messages(stderr: str) -> list[str]:
-    """The lines of stderr that are not progress reports."""
-    progress = re.compile(r"(dsmc|conventional) run[ :]|sweep[ :\d]|building FMI")
-    return [line for line in stderr.splitlines() if line.strip() and not progress.match(line.strip())]
+    """The lines of stderr that are not progress reports or status lines."""
+    return [line for line in stderr.splitlines() if line.strip() and not PROGRESS.match(line.strip())]
 
 
 def assert_nothing_or_one_run(out: Path) -> dict | None:

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from figure_util import assert_no_overlapping_labels  # noqa: E402
 
-from cosim import figures  # noqa: E402
+from cosim import figures, rendering  # noqa: E402
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 
 
@@ -91,7 +91,7 @@ def test_every_figure_of_the_default_run_is_written(paper_run):
         pixels = plt.imread(paper_run / "figures" / name)
         assert float(np.std(pixels[..., :3])) > 0.05, name
     # `tentacle-cosim plot` re-renders from the saved results alone
-    assert len(figures.render_all(paper_run, with_animation=False)) == 6
+    assert len(rendering.render_all(paper_run, with_animation=False)) == 6
 
 
 def test_no_figure_of_a_run_has_overlapping_labels(paper_run, estimated_run):

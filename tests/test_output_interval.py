@@ -51,3 +51,20 @@ def test_an_interval_that_is_not_a_whole_number_of_steps_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match=r"output.interval: expected 0 or a multiple of simulation.step"):
         run_scenario(scn, tmp_path / "never", show_progress=False, figures=False)
     assert not (tmp_path / "never").exists()
+
+
+def test_results_csv_digits_round_the_numbers_and_17_is_exact(tmp_path):
+    from cosim.recorder import write_results_csv
+
+    rng = np.random.default_rng(1)
+    data = np.c_[np.arange(50) * 1e-3, rng.standard_normal((50, 3)) * 10.0 ** rng.integers(-9, 3, (50, 3))]
+    write_results_csv(tmp_path / "exact", ["a", "b", "c"], ["m", "m", "m"], data, digits=17)
+    np.testing.assert_array_equal(read_results_csv(tmp_path / "exact")[1], data)
+    write_results_csv(tmp_path / "twelve", ["a", "b", "c"], ["m", "m", "m"], data, digits=12)
+    back = read_results_csv(tmp_path / "twelve")[1]
+    # %.12g keeps 12 significant digits: a relative rounding error of at most 5e-12
+    np.testing.assert_array_less(np.abs(back - data), 5e-12 * np.abs(data) + 1e-300)
+    with pytest.raises(ValueError, match="digits: expected an integer 1..17, got 18"):
+        write_results_csv(tmp_path / "bad", ["a"], ["m"], data[:, :2], digits=18)
+    with pytest.raises(ScenarioError, match="output.digits"):
+        load(overrides={"output": {"digits": 3}})

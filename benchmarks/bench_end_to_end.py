@@ -1,0 +1,91 @@
+"""The main command end to end: wall time against its simulations, where the rest goes, and what it writes.
+
+Runs ``tentacle-cosim run --out DIR --quiet`` (the embedded default, the
+``paper`` scenario: the DSMC run and its conventional baseline) as a user
+does, in a fresh interpreter each time, after one warm-up run that fills the
+build cache (so no repeat compiles). For each repeat it reads the run's
+``summary.json``:
+
+* ``wall_time_s`` of the DSMC run and of the baseline: the simulations;
+* ``timings_s``: the wall seconds of each phase of the command (build or cache
+  hit, simulation, metrics, CSV, figures, animation), measured inside it;
+
+and the start-up (interpreter, imports, argument parsing, exit) is the rest of
+the command's wall time. It prints the medians over the repeats, the ratio of
+the command's wall time to its simulations', and the size of the output
+directory with its largest files.
+
+    python benchmarks/bench_end_to_end.py [--repeats 3] [--scenario NAME]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PHASES = ("build", "simulation", "metrics", "csv", "figures")  # figures: with the animation
+
+
+def run_once(out: Path, scenario: str | None, env: dict[str, str]) -> tuple[float, dict]:
+    cmd = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out), "--quiet"]
+    if scenario:
+        cmd.insert(4, scenario)
+    started = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - started
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr}")
+    return wall, json.loads((out / "summary.json").read_text())
+
+
+def output_size(out: Path) -> tuple[int, list[tuple[int, str]]]:
+    files = [(p.stat().st_size, str(p.relative_to(out))) for p in out.rglob("*") if p.is_file()]
+    return sum(s for s, _ in files), sorted(files, reverse=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--scenario", default=None, help="a built-in name or a file (default: the embedded default)")
+    args = parser.parse_args()
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        run_once(tmp / "warm", args.scenario, env)  # fills the build cache: the repeats are warm
+        totals, sims, phases, startups = [], [], {p: [] for p in PHASES}, []
+        for i in range(args.repeats):
+            out = tmp / f"run{i}"
+            wall, summary = run_once(out, args.scenario, env)
+            sim = summary["wall_time_s"] + (summary.get("conventional") or {}).get("wall_time_s", 0.0)
+            timings = summary["timings_s"]
+            totals.append(wall)
+            sims.append(sim)
+            for p in PHASES:
+                phases[p].append(timings.get(p, 0.0))
+            startups.append(wall - sum(timings.values()))
+        size, files = output_size(tmp / "run0")
+    med = statistics.median
+    print(f"tentacle-cosim run {args.scenario or '(default)'} --quiet, warm cache, median of {args.repeats} "
+          f"(all: {', '.join(f'{t:.2f}' for t in totals)} s)")
+    print(f"  end to end            {med(totals):7.2f} s")
+    print(f"  simulations           {med(sims):7.2f} s   (wall_time_s of the runs)")
+    print(f"  ratio                 {med([t / s for t, s in zip(totals, sims, strict=True)]):7.2f}   (target <= 3)")
+    print("  split:")
+    print(f"    start-up/imports/exit {med(startups):7.2f} s")
+    for p in PHASES:
+        print(f"    {p:<21} {med(phases[p]):7.2f} s")
+    print(f"  output                {size / 1e6:7.2f} MB   (target <= 10 MB)")
+    for s, name in files[:6]:
+        print(f"    {name:<36} {s / 1e6:6.2f} MB")
+
+
+if __name__ == "__main__":
+    main()
