@@ -458,10 +458,11 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, Animatio
         color = colors[(j - 1) % 4]
         base = _arm_points(r, j, 0)[0]
         arms.append(ax.plot([], [], "o-", ms=3, lw=2, color=color, label=f"arm {j}")[0])
-        # moving with the arms (drawn each frame, after them): the arms' lines must not cover the bases
+        # the bases and their labels are drawn each frame after the arms, which must not cover them
         bases.append(ax.plot(base[0], base[1], "s", ms=9, color="0.2", zorder=5, gid=f"base{j}")[0])
-        ax.annotate(f"arm {j} base", base, xytext=(0, -11), textcoords="offset points", ha="center", va="top",
-                    fontsize=8, color=color, zorder=6, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
+        bases.append(ax.annotate(f"arm {j} base", base, xytext=(0, -11), textcoords="offset points", ha="center",
+                                 va="top", fontsize=8, color=color, zorder=6,
+                                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1}))
     body, = ax.plot([], [], "-", color="k", lw=5, solid_capstyle="butt", label="object")
     fig.legend(fontsize=7, loc="upper center", ncol=n_arms + 2, bbox_to_anchor=(0.5, 1.0), frameon=False)
     title = ax.set_title("", fontsize=10)
@@ -482,13 +483,32 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, Animatio
     return fig, AnimationFrames(moving, draw, len(idx))
 
 
+def _gif_palette(samples: list[np.ndarray], colors: int = 128) -> np.ndarray:
+    """``colors`` RGB entries for the frames like ``samples``: white and black exactly, the rest by median cut."""
+    from PIL import Image
+
+    strip = Image.fromarray(np.concatenate(samples, axis=0))
+    cut = strip.quantize(colors=colors - 2, method=Image.Quantize.MEDIANCUT).getpalette()[:3 * (colors - 2)]
+    return np.vstack([[255, 255, 255], [0, 0, 0], np.reshape(cut, (-1, 3))]).astype(np.uint8)
+
+
+def _nearest(pixels: np.ndarray, palette: np.ndarray) -> np.ndarray:
+    """Index of the palette entry nearest (Euclidean RGB) to each of the (n, 3) ``pixels``."""
+    key = (pixels[:, 0].astype(np.int32) << 16) | (pixels[:, 1].astype(np.int32) << 8) | pixels[:, 2]
+    unique, inverse = np.unique(key, return_inverse=True)
+    rgb = np.c_[unique >> 16, (unique >> 8) & 255, unique & 255]
+    d = ((rgb[:, None, :] - palette[None, :, :].astype(np.int32)) ** 2).sum(axis=2)
+    return d.argmin(axis=1).astype(np.uint8)[inverse]
+
+
 def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
     """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`.
 
-    The still part (axes, grid, path, bases, legend) is drawn once; each frame
-    restores it and draws only the arms, the object and the time (blitting), and
-    all frames share one palette (made from the first, middle and last frame), so
-    a frame costs a few milliseconds instead of a full figure render.
+    The still part (axes, grid, path, legend) is drawn once; each frame restores
+    it and draws only the arms, the object, the bases and the time (blitting). All
+    frames share one palette (white, black and a median cut of the first, middle
+    and last frame), and only the pixels a frame drew are mapped to it, so a frame
+    costs a few milliseconds instead of a full figure render.
     """
     from PIL import Image
 
@@ -499,22 +519,26 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
         canvas = fig.canvas
         canvas.draw()
         background = canvas.copy_from_bbox(fig.bbox)
-        images = []
+        still = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        rgb_frames = []
         for f in range(anim.count):
             canvas.restore_region(background)
             anim.draw(f)
             for artist in anim.artists:
                 fig.draw_artist(artist)
-            images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy()))
+            rgb_frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     finally:
         plt.close(fig)
-    samples = [images[0], images[len(images) // 2], images[-1]]
-    width, height = images[0].size
-    strip = Image.new("RGB", (width, height * len(samples)))
-    for i, im in enumerate(samples):
-        strip.paste(im, (0, i * height))
-    palette = strip.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
-    indexed = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
+    palette = _gif_palette([rgb_frames[0], rgb_frames[len(rgb_frames) // 2], rgb_frames[-1]])
+    still_index = _nearest(still.reshape(-1, 3), palette).reshape(still.shape[:2])
+    indexed = []
+    for rgb in rgb_frames:
+        index = still_index.copy()
+        moved = (rgb != still).any(axis=2)  # only what the frame drew differs from the still part
+        index[moved] = _nearest(rgb[moved], palette)
+        im = Image.fromarray(index, mode="P")
+        im.putpalette(palette.ravel().tolist())
+        indexed.append(im)
     path = out / "animation.gif"
     tmp = path.with_name(".animation.tmp.gif")
     try:

@@ -22,12 +22,13 @@ from cosim import figures, rendering  # noqa: E402
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 
 
-def _run(tmp_path_factory, scenario: str, stop: float, animation: bool) -> Path:
+def _run(tmp_path_factory, scenario: str, stop: float, animation: bool, digits: int | None = None) -> Path:
     from cosim.run import run_scenario
     from cosim.scenario import load
 
     out = tmp_path_factory.mktemp(scenario.replace("-", "_"))
-    scn = load(scenario, {"simulation": {"stop": stop}, "output": {"animation": animation}})
+    output = {"animation": animation, **({"digits": digits} if digits else {})}
+    scn = load(scenario, {"simulation": {"stop": stop}, "output": output})
     summary = run_scenario(scn, out, show_progress=False, figures=True)
     assert summary["completed"]
     return out
@@ -41,8 +42,8 @@ def paper_run(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def table3_run(tmp_path_factory) -> Path:
-    """Starts on the path: the t = 0 error is round-off, the t = 0 rate a spike."""
-    return _run(tmp_path_factory, "paper-table3", 0.6, animation=False)
+    """Starts on the path: the t = 0 error is round-off (kept by 17 digits), the t = 0 rate a spike."""
+    return _run(tmp_path_factory, "paper-table3", 0.6, animation=False, digits=17)
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +177,7 @@ def test_fig12_has_the_conventional_baseline_and_a_log_axis_without_the_t0_value
     conv = _line(err_ax, "error_conventional").get_ydata()
     assert np.allclose(conv, np.maximum(figures._object_error(base) * 1e3, 1e-300))
     err = figures._object_error(main) * 1e3
-    assert err[0] < 1e-9  # on the path at t = 0: round-off
+    assert 0 < err[0] < 1e-9  # on the path at t = 0: round-off
     lo, hi = err_ax.get_ylim()
     assert err_ax.get_yscale() == "log"
     later = np.concatenate([err[1:], conv[1:]])
