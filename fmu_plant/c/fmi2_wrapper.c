@@ -110,6 +110,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                           "fmi2Instantiate: unknown FMU type %d", (int)fmuType);
         return NULL;
     }
+#ifdef CORE_CO_SIMULATION_ONLY
+    if (fmuType != fmi2CoSimulation) {
+        emit2(functions, instanceName, fmi2Error, "logStatusError",
+              "fmi2Instantiate: this FMU is Co-Simulation only (a discrete-time block), got fmuType %d", (int)fmuType);
+        return NULL;
+    }
+#endif
     inst = (Instance2 *)calloc(1, sizeof *inst);
     if (!inst) {
         emit2(functions, instanceName, fmi2Fatal, "logStatusFatal",

@@ -132,6 +132,12 @@ static Instance3 *instantiate(const char *function, InstanceType type, fmi3Strin
         log_early(log_message, env, "%s: expected a non-empty instance name", function);
         return NULL;
     }
+#ifdef CORE_CO_SIMULATION_ONLY
+    if (type != TYPE_CO_SIMULATION) {
+        log_early(log_message, env, "%s: this FMU is Co-Simulation only (a discrete-time block)", function);
+        return NULL;
+    }
+#endif
     if (!instantiationToken || strcmp(instantiationToken, MODEL_GUID) != 0) {
         log_early(log_message, env, "%s: expected instantiation token %s, got %s", function, MODEL_GUID,
                   instantiationToken ? instantiationToken : "(null)");
