@@ -704,6 +704,27 @@ class _NlpsolBackend:
         return np.array(x), status
 
 
+def compiled_solve_function(config: ForceDistributionConfig, problem: _Problem | None = None,
+                            solver: ca.Function | None = None) -> ca.Function:
+    """The solve the ``'compiled'`` method generates to C: ``z = [p, x0] -> w = [x, lam_x, lam_g, feas, kkt, total]``.
+
+    ``p`` is the solver parameter vector ``(phi, xdd, zdd, phidd, m, J)``, ``x0``
+    the primal start; see :class:`_CompiledBackend`. The block FMU of the force
+    distribution calls this same function (``fmu_plant/block_force.py``).
+    """
+    pb = _build_problem(config) if problem is None else problem
+    if solver is None:
+        solver = ca.nlpsol("force_sqp", "sqpmethod", pb.nlp, _sqp_options(config))
+    z = ca.MX.sym("z", N_PARAMS + pb.n_x)
+    p, x0 = z[:N_PARAMS], z[N_PARAMS:]
+    sol = solver(x0=x0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
+    feas, kkt = pb.check(sol["x"], sol["lam_x"], sol["lam_g"], p)
+    body = ca.vertcat(sol["x"], sol["lam_x"], sol["lam_g"], feas, kkt)
+    total = ca.sum1(ca.fabs(body))
+    name = f"force_distribution_k{config.n_contacts}_{config.objective}"
+    return ca.Function(name, [z], [ca.vertcat(body, total)], ["z"], ["w"])
+
+
 class _CompiledBackend:
     """sqpmethod/qrqp plus the certificate, generated to C and called via ctypes.
 
@@ -737,15 +758,7 @@ class _CompiledBackend:
         self.reset()
 
     def _wrap(self, solver: ca.Function) -> ca.Function:
-        pb = self.problem
-        z = ca.MX.sym("z", N_PARAMS + pb.n_x)
-        p, x0 = z[:N_PARAMS], z[N_PARAMS:]
-        sol = solver(x0=x0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
-        feas, kkt = pb.check(sol["x"], sol["lam_x"], sol["lam_g"], p)
-        body = ca.vertcat(sol["x"], sol["lam_x"], sol["lam_g"], feas, kkt)
-        total = ca.sum1(ca.fabs(body))
-        name = f"force_distribution_k{self.config.n_contacts}_{self.config.objective}"
-        return ca.Function(name, [z], [ca.vertcat(body, total)], ["z"], ["w"])
+        return compiled_solve_function(self.config, self.problem, solver)
 
     def reset(self) -> None:
         self._x0[:] = 0.0
