@@ -47,6 +47,11 @@ def _cmd_build_fmu(args: argparse.Namespace) -> int:
     if args.output and Path(args.output).is_dir():
         raise CliError(f"-o {args.output}: expected a file path for the FMU, got a directory "
                        f"(e.g. -o {Path(args.output) / 'plant.fmu'})")
+    if args.block:
+        return _build_block_fmu(args)
+    if args.scenario is not None:
+        raise CliError(f"SCENARIO ({args.scenario}): expected only with --block (the plant FMU is built from "
+                       "--arm-model, --arms, --segments)")
     from fmu_plant.build import build_fmu
     from fmu_plant.cache import check_writable
     from fmu_plant.model import ModelSpec
@@ -59,6 +64,37 @@ def _cmd_build_fmu(args: argparse.Namespace) -> int:
     built = build_fmu(spec, args.fmi, Path(args.output) if args.output else None, force=args.force)
     state = "from cache" if built.cached else f"built in {built.build_seconds:.1f} s"
     print(f"{built.path} ({state})")
+    return 0
+
+
+def _build_block_fmu(args: argparse.Namespace) -> int:
+    """``build-fmu --block KIND [SCENARIO]``: one controller block of the scenario as a Co-Simulation FMU."""
+    import os
+    import shutil
+    import time
+
+    from cosim.scenario import load
+    from fmu_plant.block_fmu import build_block_fmu
+    from fmu_plant.cache import check_writable
+
+    check_writable()
+    scn = load(args.scenario)
+    if not args.quiet:
+        print(f"building FMI {args.fmi} {args.block} block FMU of {args.scenario or 'paper'} ...", file=sys.stderr)
+    started = time.perf_counter()
+    path = build_block_fmu(args.block, scn, int(args.fmi), force=args.force)
+    if args.output:
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        part = out.with_name(f".{out.name}.{os.getpid()}.part")
+        try:
+            shutil.copyfile(path, part)
+            os.replace(part, out)
+        except BaseException:
+            part.unlink(missing_ok=True)
+            raise
+        path = out
+    print(f"{path} ({time.perf_counter() - started:.1f} s)")
     return 0
 
 
@@ -86,6 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("-o", "--output", metavar="FILE", help="copy the FMU to this file path")
     b.add_argument("--force", action="store_true", help="rebuild even if cached")
     b.add_argument("-q", "--quiet", action="store_true")
+    b.add_argument("--block", choices=["trajectory", "force", "controller", "load"],
+                   help="build this controller block of SCENARIO as a Co-Simulation FMU instead of the plant "
+                        "(its signals, its configuration as parameters, its state in the FMU state)")
+    b.add_argument("scenario", nargs="?", metavar="SCENARIO",
+                   help="with --block: a built-in scenario name or a TOML file (default paper)")
     b.set_defaults(func=_cmd_build_fmu)
 
     _add_later_commands(sub)

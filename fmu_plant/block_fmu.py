@@ -55,8 +55,8 @@ TIME_NAME = "time"
 _VARIABILITY = {**VARIABILITY_CODES, "discrete": VARIABILITY_CODES["continuous"]}
 
 
-class BlockFmuError(BlockModelError):
-    """A block FMU cannot be built for this request (a ``ValueError``)."""
+#: A block FMU cannot be built for this request (a ``ValueError`` naming the field).
+BlockFmuError = BlockModelError
 
 
 # -- the one variable table ---------------------------------------------------------------

@@ -1,0 +1,242 @@
+"""Controller blocks as Co-Simulation FMUs (issue 16 item 1): validity, equivalence, FMU state, bad calls.
+
+The FMUs are built once per session into the test cache (conftest.py). The
+reference is the Python block inside a real closed-loop run of the
+``paper-estimated`` scenario (all four blocks, the force distribution with
+the mass input) and of ``paper`` (the force distribution with its own mass):
+every input a block read is recorded, fed to its FMU, and every output is
+compared at every step.
+
+Tolerance: the FMU evaluates the same CasADi-generated C (the IK step, the
+law, the sqpmethod + qrqp solve as sub-functions of ``blk_step``) compiled by
+the same compiler with the same ``-O2``, and the Python-side logic (status
+classification, warm start and retry, the estimator update) with the same
+floating-point operations in the same order; the outputs are then identical,
+and the issue's 1e-12 (relative to max(1, |y|)) bounds any difference.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from block_fmu_util import BlockFmu, record_closed_loop, run_sequence
+from fmpy.fmi1 import FMICallException
+
+from cosim.scenario import load
+from fmu_plant.block_fmu import BlockFmuError, build_block_fmu
+from fmu_plant.block_models import BLOCK_KINDS
+
+TOL = 1e-12
+STOP = 2.0
+
+
+@pytest.fixture(scope="session")
+def recordings():
+    cache = {}
+
+    def get(scenario: str):
+        if scenario not in cache:
+            cache[scenario] = record_closed_loop(scenario, STOP)
+        return cache[scenario]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def block_fmus():
+    built = {}
+
+    def get(kind: str, scenario: str = "paper-estimated", fmi: int = 2):
+        key = (kind, scenario, fmi)
+        if key not in built:
+            built[key] = build_block_fmu(kind, load(scenario), fmi)
+        return built[key]
+
+    return get
+
+
+CASES = [(kind, "paper-estimated") for kind in BLOCK_KINDS] + [("force", "paper")]
+
+
+# -- build requests --------------------------------------------------------------------------------
+
+
+def test_bad_kind_is_a_named_value_error():
+    with pytest.raises(ValueError, match="kind: expected one of trajectory, force, controller, load, got 'plan'"):
+        build_block_fmu("plan", load("paper"))
+
+
+def test_absent_load_estimator_is_a_named_value_error():
+    with pytest.raises(BlockFmuError, match="load_estimation.*no load estimator"):
+        build_block_fmu("load", load("paper"))
+
+
+def test_bad_fmi_version():
+    with pytest.raises(ValueError, match="fmi_version: expected 2 or 3, got 4"):
+        build_block_fmu("trajectory", load("paper"), 4)
+
+
+def test_user_controller_is_refused():
+    scn = load("paper", {"controller": {"type": "conventional", "model": "plant"},
+                         "plant": {"arm_model": "distributed"}})
+    with pytest.raises(BlockFmuError, match="controller.model"):
+        build_block_fmu("controller", scn)
+
+
+# -- validity and equivalence -------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+@pytest.mark.parametrize("kind", BLOCK_KINDS)
+def test_fmpy_validate(block_fmus, kind, fmi):
+    from fmpy.validation import validate_fmu
+
+    path = block_fmus(kind, fmi=fmi)
+    assert path.name.startswith(f"tentacle_{kind}-fmi{fmi}-")
+    assert validate_fmu(str(path)) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+@pytest.mark.parametrize(("kind", "scenario"), CASES)
+def test_matches_python_block_step_by_step(recordings, block_fmus, kind, scenario, fmi):
+    rec = recordings(scenario)
+    ref = rec["blocks"][kind]
+    fmu = BlockFmu(block_fmus(kind, scenario, fmi))
+    try:
+        assert tuple(fmu.inputs) == ref["inputs"]
+        assert tuple(fmu.outputs) == ref["outputs"]
+        fmu.initialize()
+        y = run_sequence(fmu, rec["times"], ref["u"], rec["step"])
+    finally:
+        fmu.close()
+    assert y.shape == ref["y"].shape == (round(STOP / rec["step"]) + 1, len(ref["outputs"]))
+    err = np.abs(y - ref["y"]) / np.maximum(1.0, np.abs(ref["y"]))
+    worst = np.unravel_index(np.argmax(err), err.shape)
+    assert err.max() <= TOL, f"{ref['outputs'][worst[1]]} at t = {rec['times'][worst[0]]}: {err.max():.3g}"
+
+
+def test_recording_exercises_the_blocks(recordings):
+    rec = recordings("paper-estimated")
+    assert np.ptp(rec["blocks"]["load"]["y"]) > 1e-4  # the estimate moves (2.4e-4 kg here)
+    status = rec["blocks"]["force"]["y"][:, -1]
+    assert np.all(status == 0)
+    assert np.ptp(rec["blocks"]["controller"]["y"][:, 0]) > 0.1  # torques vary
+
+
+# -- FMU state ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+@pytest.mark.parametrize("kind", BLOCK_KINDS)
+def test_state_get_set_and_serialize(recordings, block_fmus, kind, fmi):
+    rec = recordings("paper-estimated")
+    ref = rec["blocks"][kind]
+    times, u, h = rec["times"], ref["u"], rec["step"]
+    mid = int(round(1.0 / h))
+    fmu = BlockFmu(block_fmus(kind, fmi=fmi))
+    try:
+        fmu.initialize()
+        for k in range(mid):
+            fmu.set_inputs(u[k])
+            fmu.do_step(float(times[k]), h)
+        state = fmu.get_state()
+        blob = fmu.serialize(state)
+        first = run_sequence(fmu, times[mid:], u[mid:], h)
+        fmu.set_state(state)
+        again = run_sequence(fmu, times[mid:], u[mid:], h)
+        restored = fmu.deserialize(blob)
+        fmu.set_state(restored)
+        third = run_sequence(fmu, times[mid:], u[mid:], h)
+    finally:
+        fmu.close()
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(first, third)
+    np.testing.assert_array_equal(first, ref["y"][mid:])
+
+
+# -- bad calls ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_bad_calls_return_errors(block_fmus, fmi):
+    fmu = BlockFmu(block_fmus("force", fmi=fmi))
+    try:
+        with pytest.raises(FMICallException):  # doStep before initialization
+            fmu.do_step(0.0, 1e-3)
+        fmu.initialize()
+        with pytest.raises(FMICallException):  # unknown value reference
+            (fmu.fmu.getReal if fmi == 2 else fmu.fmu.getFloat64)([10_000])
+        with pytest.raises(FMICallException):  # NaN input
+            fmu.set(["object.ddx_d"], [float("nan")])
+        with pytest.raises(FMICallException):  # not a multiple of dt = 1 ms
+            fmu.do_step(0.0, 1.5e-3)
+        with pytest.raises(FMICallException):  # a mass of 0 kg
+            fmu.set(["object.mass_estimate"], [0.0])
+            fmu.outputs_now()
+        fmu.set(["object.mass_estimate"], [1.0])
+        fmu.do_step(0.0, 2e-3)  # two block steps: still usable after the refused calls
+        assert fmu.get(["force.status"])[0] == 0.0
+    finally:
+        fmu.close()
+    traj = BlockFmu(block_fmus("trajectory", fmi=fmi))
+    try:
+        traj.initialize()
+        with pytest.raises(FMICallException):  # a fixed parameter after initialization
+            traj.set(["trajectory.delta"], [0.05])
+        traj.set(["trajectory.a"], [0.25])  # tunable
+        with pytest.raises(FMICallException):
+            traj.set(["trajectory.kp"], [1e6])  # beyond the RK4 bound kp dt < 1
+        with pytest.raises(FMICallException):
+            traj.do_step(0.5, 1e-3)  # not the FMU's time
+        traj.do_step(0.0, 1e-3)
+    finally:
+        traj.close()
+
+
+@pytest.mark.slow
+def test_model_exchange_is_refused(block_fmus):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Model
+
+    path = block_fmus("trajectory")
+    md = read_model_description(str(path))
+    assert md.modelExchange is None
+    me = FMU2Model(guid=md.guid, unzipDirectory=extract(str(path)), modelIdentifier="tentacle_trajectory",
+                   instanceName="me")
+    with pytest.raises(Exception, match="nstantiat"):
+        me.instantiate()
+
+
+# -- CLI -------------------------------------------------------------------------------------------------------
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True)
+
+
+@pytest.mark.slow
+def test_cli_build_block_fmu(tmp_path, block_fmus):
+    block_fmus("trajectory")  # cached: the CLI takes it from the cache
+    out = tmp_path / "traj.fmu"
+    proc = _cli("build-fmu", "--block", "trajectory", "paper-estimated", "-o", str(out), "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes() == block_fmus("trajectory").read_bytes()
+
+
+def test_cli_bad_block_and_absent_block():
+    proc = _cli("build-fmu", "--block", "plant")
+    assert proc.returncode == 2
+    assert "invalid choice: 'plant'" in proc.stderr
+    proc = _cli("build-fmu", "--block", "load", "paper", "-q")
+    assert proc.returncode == 2
+    assert "no load estimator" in proc.stderr
+    proc = _cli("build-fmu", "paper")
+    assert proc.returncode == 2
+    assert "SCENARIO (paper): expected only with --block" in proc.stderr
