@@ -96,13 +96,17 @@ class BlockFmu:
             self.fmu.freeInstance()
 
 
-def run_sequence(fmu: BlockFmu, times: np.ndarray, inputs: np.ndarray, dt: float) -> np.ndarray:
-    """Outputs of ``fmu`` at every ``times[k]`` under ``inputs[k]`` (set inputs, read outputs, doStep)."""
+def run_sequence(fmu: BlockFmu, times: np.ndarray, inputs: np.ndarray, dt: float,
+                 advance_last: bool = False) -> np.ndarray:
+    """Outputs of ``fmu`` at every ``times[k]`` under ``inputs[k]`` (set inputs, read outputs, doStep).
+
+    The last point is stepped over too with ``advance_last`` (to go on from ``times[-1] + dt``).
+    """
     out = np.empty((len(times), len(fmu.outputs)))
     for k, t in enumerate(times):
         fmu.set_inputs(inputs[k])
         out[k] = fmu.outputs_now()
-        if k + 1 < len(times):
+        if advance_last or k + 1 < len(times):
             fmu.do_step(float(t), dt)
     return out
 

@@ -240,3 +240,71 @@ def test_cli_bad_block_and_absent_block():
     proc = _cli("build-fmu", "paper")
     assert proc.returncode == 2
     assert "SCENARIO (paper): expected only with --block" in proc.stderr
+
+
+# -- parameters -----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_tuned_parameters_match_a_python_block_with_that_configuration(recordings, block_fmus, fmi):
+    """Parameters set in initialization mode act as the same configuration of the Python block."""
+    from dataclasses import replace
+
+    from controllers.dsmc import DsmcController
+    from controllers.load_estimation import LoadEstimator
+    from controllers.trajectory import TrajectoryBlock
+    from cosim.run import block_configs
+
+    rec = recordings("paper-estimated")
+    configs = block_configs(rec["scenario"])
+    times, h = rec["times"], rec["step"]
+    g_c = np.array(configs.gains.G_c)
+    g_c[0, 4] *= 1.5
+    v2 = np.array(configs.gains.v2)
+    v2[1, :] = 7.0
+    python_blocks = {
+        "controller": (DsmcController(configs.gains.replace(G_c=g_c, v2=v2)),
+                       {"gains.arm1.G_c[5]": g_c[0, 4], **{f"gains.arm2.v2[{i}]": 7.0 for i in range(1, 8)}}),
+        "trajectory": (TrajectoryBlock(replace(configs.trajectory, a=0.25, kp=20.0), dt=h),
+                       {"trajectory.a": 0.25, "trajectory.kp": 20.0}),
+        "load": (LoadEstimator(replace(configs.load, time_constant=0.02), h), {"load.time_constant": 0.02}),
+    }
+    for kind, (blk, params) in python_blocks.items():
+        u = rec["blocks"][kind]["u"]
+        expected = np.array([blk.step(float(t), u[k].copy()).copy() for k, t in enumerate(times)])
+        fmu = BlockFmu(block_fmus(kind, fmi=fmi), parameters=params)
+        try:
+            fmu.initialize()
+            y = run_sequence(fmu, times, u, h)
+        finally:
+            fmu.close()
+        assert not np.array_equal(expected, rec["blocks"][kind]["y"]), kind  # the parameters change the outputs
+        err = np.abs(y - expected) / np.maximum(1.0, np.abs(expected))
+        assert err.max() <= TOL, kind
+
+
+@pytest.mark.slow
+def test_tunable_parameter_changes_between_steps(recordings, block_fmus):
+    """A tunable gain set at a communication point acts from that point on (the controller is memoryless)."""
+    from controllers.dsmc import DsmcController
+    from cosim.run import block_configs
+
+    rec = recordings("paper-estimated")
+    gains = block_configs(rec["scenario"]).gains
+    g_c = gains.G_c * 2.0
+    u = rec["blocks"]["controller"]["u"]
+    times, h = rec["times"], rec["step"]
+    after = DsmcController(gains.replace(G_c=g_c))
+    names = [f"gains.arm{j}.G_c[{i}]" for j in (1, 2) for i in range(1, 8)]
+    fmu = BlockFmu(block_fmus("controller"))
+    try:
+        fmu.initialize()
+        y = run_sequence(fmu, times[:500], u[:500], h, advance_last=True)
+        fmu.set(names, g_c.ravel())
+        y2 = run_sequence(fmu, times[500:], u[500:], h)
+    finally:
+        fmu.close()
+    np.testing.assert_array_equal(y, rec["blocks"]["controller"]["y"][:500])
+    expected = np.array([after.step(float(t), u[500 + k].copy()).copy() for k, t in enumerate(times[500:])])
+    assert np.max(np.abs(y2 - expected) / np.maximum(1.0, np.abs(expected))) <= TOL
