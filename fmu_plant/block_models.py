@@ -121,12 +121,14 @@ def controller_model(scn: Any, configs: Any) -> BlockModel:
     if is_user_type(kind):
         raise BlockModelError(f"controller.type: expected 'dsmc' or 'conventional' for a block FMU, got the user "
                               f"class {kind!r} (package it as an FMU yourself)")
-    if configs.arm is not None:
-        raise BlockModelError("controller.model: expected 'constant' for a block FMU (the model-based controller, "
-                              "controller.model = 'plant', has no FMU yet), got 'plant'")
     gains = configs.gains
     k, n = gains.n_arms, gains.n_segments
-    law = casadi_law(k, n, with_fuzzy=kind == "dsmc")
+    if configs.arm is not None:  # controller.model = "plant": the feed-forward from the controller's model (1)
+        from controllers.model_based import casadi_model_based_law
+
+        law = casadi_model_based_law(k, n, with_fuzzy=kind == "dsmc")
+    else:
+        law = casadi_law(k, n, with_fuzzy=kind == "dsmc")
     inputs, outputs = input_names(k, n), output_names(k, n)
     params: list[BlockParam] = []
     for name, unit, bound in _ARRAY_FIELDS:
@@ -138,17 +140,43 @@ def controller_model(scn: Any, configs: Any) -> BlockModel:
                                          f"controller gain {name} of element {i + 1} of arm {j + 1}", "tunable", low))
     params.append(BlockParam("gains.delta", float(gains.delta), "m", "element length of the arms (the controller's "
                              "model of D(q))", "fixed", POSITIVE))
+    if configs.arm is not None:
+        params += _arm_params(configs.arm)
     npar = len(params)
     if npar != law.size1_in(1):
-        raise BlockModelError("controller: the parameter table does not match DsmcGains.parameter_vector")
+        raise BlockModelError("controller: the parameter table does not match the law's parameter vector")
     t, x, u, p = _symbols(0, len(inputs), npar)
     y = law(u, p)
     init, step = _functions("controller", 0, len(inputs), npar, ca.MX(0, 1), (y, ca.MX(0, 1), ca.DM(0.0)),
                             p, t, x, u)
-    label = "fuzzy DSMC" if kind == "dsmc" else "conventional"
+    label = ("fuzzy DSMC" if kind == "dsmc" else "conventional") + (
+        " (model-based: feed-forward from the controller's model (1))" if configs.arm is not None else "")
     return BlockModel("controller", "tentacle_controller",
                       f"{label} controller of {k} tentacle arms x {n} elements (memoryless)", _step(scn), _stop(scn),
                       inputs, outputs, signal_units(k, n), (), tuple(params), init, step)
+
+
+def _arm_params(arm: Any) -> list[BlockParam]:
+    """``ArmModel.parameter_vector`` as parameters: m, c (arm-major), g, omega, zeta, a_max."""
+    params: list[BlockParam] = []
+    for name, unit, low, text in (("m", "kg", POSITIVE, "element mass"), ("c", "N.m.s/rad", 0.0, "element damping")):
+        values = getattr(arm, name)
+        for j in range(arm.n_arms):
+            for i in range(arm.n_segments):
+                params.append(BlockParam(f"arm_model.arm{j + 1}.{name}[{i + 1}]", float(values[j, i]), unit,
+                                         f"controller's model (1): {text} of element {i + 1} of arm {j + 1}",
+                                         "tunable", low))
+    if not math.isfinite(arm.a_max):
+        raise BlockModelError(f"controller.arm.a_max: expected a finite bound for a block FMU, got {arm.a_max}")
+    params += [
+        BlockParam("arm_model.g", arm.g, "m/s2", "controller's model (1): gravitational acceleration", "tunable", 0.0),
+        BlockParam("arm_model.omega", arm.omega, "rad/s", "position loop of the acceleration command", "tunable",
+                   0.0, 1e4),
+        BlockParam("arm_model.zeta", arm.zeta, "1", "damping ratio of the position loop", "tunable", 0.0, 10.0),
+        BlockParam("arm_model.a_max", arm.a_max, "rad/s2", "bound of the position loop's command", "tunable",
+                   POSITIVE),
+    ]
+    return params
 
 
 # -- trajectory (reference generator, closed-loop IK) ----------------------------------------------

@@ -80,9 +80,8 @@ def test_bad_fmi_version():
 
 
 def test_user_controller_is_refused():
-    scn = load("paper", {"controller": {"type": "conventional", "model": "plant"},
-                         "plant": {"arm_model": "distributed"}})
-    with pytest.raises(BlockFmuError, match="controller.model"):
+    scn = load("paper", {"controller": {"type": "tests.nothing:Controller"}})
+    with pytest.raises(BlockFmuError, match="controller.type: expected 'dsmc' or 'conventional'"):
         build_block_fmu("controller", scn)
 
 
@@ -308,3 +307,30 @@ def test_tunable_parameter_changes_between_steps(recordings, block_fmus):
     np.testing.assert_array_equal(y, rec["blocks"]["controller"]["y"][:500])
     expected = np.array([after.step(float(t), u[500 + k].copy()).copy() for k, t in enumerate(times[500:])])
     assert np.max(np.abs(y2 - expected) / np.maximum(1.0, np.abs(expected))) <= TOL
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["dsmc", "conventional"])
+def test_model_based_controller_matches_python_block(recordings, controller):
+    """controller.model = "plant" (distributed arms): the FMU of the model-based law, driven by recorded inputs."""
+    from controllers.model_based import ModelBasedConventionalController, ModelBasedDsmcController
+    from cosim.run import block_configs
+
+    scn = load("paper", {"plant": {"arm_model": "distributed"}, "controller": {"type": controller}})
+    configs = block_configs(scn)
+    assert configs.arm is not None
+    cls = ModelBasedDsmcController if controller == "dsmc" else ModelBasedConventionalController
+    blk = cls(configs.gains, configs.arm)
+    rec = recordings("paper-estimated")
+    u, times, h = rec["blocks"]["controller"]["u"], rec["times"], rec["step"]
+    expected = np.array([blk.step(float(t), u[k].copy()).copy() for k, t in enumerate(times)])
+    fmu = BlockFmu(build_block_fmu("controller", scn))
+    try:
+        assert tuple(fmu.outputs) == blk.outputs
+        assert "arm_model.arm2.m[7]" in fmu.vr
+        fmu.initialize()
+        y = run_sequence(fmu, times, u, h)
+    finally:
+        fmu.close()
+    err = np.abs(y - expected) / np.maximum(1.0, np.abs(expected))
+    assert err.max() <= TOL
