@@ -195,6 +195,13 @@ def test_bad_calls_return_errors(block_fmus, fmi):
         with pytest.raises(FMICallException):
             traj.do_step(0.5, 1e-3)  # not the FMU's time
         traj.do_step(0.0, 1e-3)
+        traj.set(["trajectory.min_singular_value"], [10.0])  # every arm is "singular" against a 10 m guard
+        with pytest.raises(FMICallException):
+            traj.outputs_now()
+        with pytest.raises(FMICallException):
+            traj.do_step(1e-3, 1e-3)
+        traj.set(["trajectory.min_singular_value"], [1e-4])
+        traj.do_step(1e-3, 1e-3)  # the refused step changed nothing
     finally:
         traj.close()
 
@@ -222,11 +229,12 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_cli_build_block_fmu(tmp_path, block_fmus):
-    block_fmus("trajectory")  # cached: the CLI takes it from the cache
+    block_fmus("trajectory", fmi=3)  # cached: the CLI takes it from the cache
     out = tmp_path / "traj.fmu"
-    proc = _cli("build-fmu", "--block", "trajectory", "paper-estimated", "-o", str(out), "-q")
+    proc = _cli("build-fmu", "--block", "trajectory", "paper-estimated", "--fmi", "3", "-o", str(out), "-q")
     assert proc.returncode == 0, proc.stderr
-    assert out.read_bytes() == block_fmus("trajectory").read_bytes()
+    assert proc.stdout.startswith(str(out))
+    assert out.read_bytes() == build_block_fmu("trajectory", load("paper-estimated"), 3).read_bytes()
 
 
 def test_cli_bad_block_and_absent_block():
@@ -330,6 +338,32 @@ def test_model_based_controller_matches_python_block(recordings, controller):
         assert "arm_model.arm2.m[7]" in fmu.vr
         fmu.initialize()
         y = run_sequence(fmu, times, u, h)
+    finally:
+        fmu.close()
+    err = np.abs(y - expected) / np.maximum(1.0, np.abs(expected))
+    assert err.max() <= TOL
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_force_fmu_infeasible_demands_and_retry(recordings, block_fmus, fmi):
+    """Infeasible demands between feasible ones: the status, the cleared warm start and the cold retry as in Python."""
+    from controllers.force_distribution import ForceDistribution
+    from cosim.run import block_configs
+
+    rec = recordings("paper-estimated")
+    u = rec["blocks"]["force"]["u"][:300].copy()
+    u[100:110, 2] = 300.0  # ddz_d: m (g + 300) needs more than 2 f_max = 100 N
+    u[200:203, 1] = -500.0
+    times, h = rec["times"][:300], rec["step"]
+    blk = ForceDistribution(block_configs(rec["scenario"]).force, mass_input=True)
+    expected = np.array([blk.step(float(t), u[k].copy()).copy() for k, t in enumerate(times)])
+    assert set(expected[:, -1]) == {0.0, 1.0}
+    fmu = BlockFmu(block_fmus("force", fmi=fmi))
+    try:
+        fmu.initialize()
+        y = run_sequence(fmu, times, u, h)
+        assert fmu.get(["force.state.is_warm"])[0] == 1.0
     finally:
         fmu.close()
     err = np.abs(y - expected) / np.maximum(1.0, np.abs(expected))

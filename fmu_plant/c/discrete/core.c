@@ -280,7 +280,9 @@ CoreStatus core_check_step(Core *c, double t, double h, const char *function) {
         core_log(c, CORE_ERROR, "logStatusError", "%s: inputs are not finite", function);
         return CORE_ERROR;
     }
-    return CORE_OK;
+    /* The first block step is evaluated here (and cached for core_do_step): a block that refuses the
+     * current point (its status check) refuses the doStep, which then changes nothing. */
+    return evaluate(c, function);
 }
 
 CoreStatus core_do_step(Core *c, double t, double h) {
