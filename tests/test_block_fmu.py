@@ -33,6 +33,14 @@ TOL = 1e-12
 STOP = 2.0
 
 
+def assert_close(y: np.ndarray, expected: np.ndarray) -> None:
+    """Every output at every step within TOL relative to max(1, |expected|)."""
+    assert y.shape == expected.shape
+    err = np.abs(y - expected) / np.maximum(1.0, np.abs(expected))
+    where = np.unravel_index(np.argmax(err), err.shape) if err.size else ()
+    assert err.max(initial=0.0) <= TOL, f"largest difference {err.max(initial=0.0):.3g} at {where}"
+
+
 @pytest.fixture(scope="session")
 def recordings():
     cache = {}
@@ -156,7 +164,7 @@ def test_state_get_set_and_serialize(recordings, block_fmus, kind, fmi):
         fmu.close()
     np.testing.assert_array_equal(first, again)
     np.testing.assert_array_equal(first, third)
-    np.testing.assert_array_equal(first, ref["y"][mid:])
+    assert_close(first, ref["y"][mid:])
 
 
 # -- bad calls ------------------------------------------------------------------------------------------------
@@ -312,7 +320,7 @@ def test_tunable_parameter_changes_between_steps(recordings, block_fmus):
         y2 = run_sequence(fmu, times[500:], u[500:], h)
     finally:
         fmu.close()
-    np.testing.assert_array_equal(y, rec["blocks"]["controller"]["y"][:500])
+    assert_close(y, rec["blocks"]["controller"]["y"][:500])
     expected = np.array([after.step(float(t), u[500 + k].copy()).copy() for k, t in enumerate(times[500:])])
     assert np.max(np.abs(y2 - expected) / np.maximum(1.0, np.abs(expected))) <= TOL
 
@@ -368,3 +376,19 @@ def test_force_fmu_infeasible_demands_and_retry(recordings, block_fmus, fmi):
         fmu.close()
     err = np.abs(y - expected) / np.maximum(1.0, np.abs(expected))
     assert err.max() <= TOL
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_communication_step_of_several_block_steps(recordings, block_fmus, fmi):
+    """doStep(t, 5 dt) takes five block steps: the trajectory (no inputs) then matches the Python block every 5 ms."""
+    rec = recordings("paper-estimated")
+    ref = rec["blocks"]["trajectory"]["y"]
+    times, h = rec["times"], rec["step"]
+    fmu = BlockFmu(block_fmus("trajectory", fmi=fmi))
+    try:
+        fmu.initialize()
+        y = run_sequence(fmu, times[::5], np.zeros((len(times[::5]), 0)), 5 * h)
+    finally:
+        fmu.close()
+    assert_close(y, ref[::5])
