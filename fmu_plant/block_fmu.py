@@ -71,7 +71,8 @@ def block_variable_table(model: BlockModel) -> list[Variable]:
 
     for i, name in enumerate(model.inputs):
         add(name=name, kind=INPUT, index=i, causality="input", variability="continuous", initial=None,
-            start=0.0, unit=model.units.get(name, "1"), description=f"input {name} of the {model.kind} block")
+            start=model.input_start(name), unit=model.units.get(name, "1"),
+            description=f"input {name} of the {model.kind} block")
     for i, name in enumerate(model.outputs):
         add(name=name, kind=OUTPUT, index=i, causality="output", variability="discrete", initial="calculated",
             start=None, unit=model.units.get(name, "1"), description=f"output {name} of the {model.kind} block")
@@ -143,6 +144,8 @@ def render_block_data(model: BlockModel, table: list[Variable], guid: str, sizes
     start = [p.start for p in params] or [0.0]
     low = [_fmt(p.min) if p.min is not None else "-1e308" for p in params] or ["0.0"]
     high = [_fmt(p.max) if p.max is not None else "1e308" for p in params] or ["0.0"]
+    input_start = [_fmt(v.start) for v in table if v.kind == INPUT] or ["0.0"]
+    c.append("const double MODEL_INPUT_START[MODEL_NU] = {" + ", ".join(input_start) + "};")
     c.append("const double MODEL_PARAM_START[MODEL_NP] = {" + ", ".join(_fmt(s) for s in start) + "};")
     c.append("const double MODEL_PARAM_MIN[MODEL_NP] = {" + ", ".join(low) + "};")
     c.append("const double MODEL_PARAM_MAX[MODEL_NP] = {" + ", ".join(high) + "};")

@@ -97,7 +97,8 @@ def force_model(scn: Any, configs: Any) -> BlockModel:
     return BlockModel("force", "tentacle_force",
                       f"force distribution of {k} point contacts (sqpmethod + qrqp generated to C, "
                       f"{cfg.objective} index, mu = {cfg.mu:g}, f_max = {cfg.f_max:g} N, g = {cfg.g:g} m/s2)",
-                      _step(scn), _stop(scn), inputs, outputs, units, states, tuple(params), init, step, messages)
+                      _step(scn), _stop(scn), inputs, outputs, units, states, tuple(params), init, step, messages,
+                      {MASS_INPUT: float(cfg.mass)} if mass_input else {})
 
 
 def load_model(scn: Any, configs: Any) -> BlockModel:

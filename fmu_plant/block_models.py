@@ -20,11 +20,10 @@ operations. ``status`` is 0, or ``k`` for the ``k``-th of ``status_messages``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
-import numpy as np
 
 __all__ = ["BLOCK_KINDS", "BlockModel", "BlockModelError", "BlockParam", "BlockState", "block_model"]
 
@@ -76,9 +75,11 @@ class BlockModel:
     init: ca.Function
     step: ca.Function
     status_messages: tuple[str, ...] = ()
+    #: Start values of inputs other than 0 (what the FMU holds until the importer sets them).
+    input_starts: dict[str, float] = field(default_factory=dict)
 
-    def parameter_starts(self) -> np.ndarray:
-        return np.array([p.start for p in self.params])
+    def input_start(self, name: str) -> float:
+        return float(self.input_starts.get(name, 0.0))
 
 
 def _functions(kind: str, nx: int, nu: int, npar: int, x0: Any, step: Any, p: ca.MX, t: ca.MX, x: ca.MX,

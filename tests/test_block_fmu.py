@@ -100,11 +100,15 @@ def test_user_controller_is_refused():
 @pytest.mark.parametrize("fmi", [2, 3])
 @pytest.mark.parametrize("kind", BLOCK_KINDS)
 def test_fmpy_validate(block_fmus, kind, fmi):
+    from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
     path = block_fmus(kind, fmi=fmi)
     assert path.name.startswith(f"tentacle_{kind}-fmi{fmi}-")
     assert validate_fmu(str(path)) == []
+    # an importer's plain run with the inputs at their start values (the mass input starts at the nominal mass)
+    result = simulate_fmu(str(path), stop_time=0.01)
+    assert len(result) == 11 and np.all(np.isfinite(result[list(result.dtype.names)[1]]))
 
 
 @pytest.mark.slow

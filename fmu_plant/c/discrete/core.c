@@ -34,6 +34,7 @@ void core_reset(Core *c, const char *name, CoreLogger logger, void *env, int log
     c->s.size = (unsigned int)sizeof(CoreState);
     c->s.phase = PHASE_INSTANTIATED;
     memcpy(c->s.p, MODEL_PARAM_START, sizeof c->s.p);
+    memcpy(c->s.u, MODEL_INPUT_START, sizeof c->s.u);
     c->logger = logger;
     c->logger_env = env;
     c->logging_on = logging_on;

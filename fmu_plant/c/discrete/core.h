@@ -100,6 +100,7 @@ struct CoreStateNode {
 
 extern const VarInfo MODEL_VARS[MODEL_NVARS];
 extern const char *const MODEL_VAR_NAMES[MODEL_NVARS];
+extern const double MODEL_INPUT_START[MODEL_NU];
 extern const double MODEL_PARAM_START[MODEL_NP];
 extern const double MODEL_PARAM_MIN[MODEL_NP];
 extern const double MODEL_PARAM_MAX[MODEL_NP];
