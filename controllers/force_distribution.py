@@ -69,10 +69,14 @@ solve is retried once from ``x0 = 0``.
 
 Solver notes (casadi 3.8.2, measured here)
 ------------------------------------------
-* Warm start is primal only (``x0``). Passing the previous multipliers as well
-  makes qrqp start from the previous active set, and from there it stalls (and
-  returns an infeasible point) on about 5 % of unrelated demands on the paper
-  grasp, and on degenerate optima such as four contacts at rest.
+* Warm start: ``'sqp'`` keeps the primal ``x0`` only. Passing the previous
+  multipliers as well makes qrqp start from the previous active set, and from
+  there it stalls (and returns an infeasible point) on about 5 % of unrelated
+  demands on the paper grasp, and on degenerate optima such as four contacts at
+  rest. ``'compiled'`` passes them all the same (consecutive demands of a
+  trajectory are related: the solve takes 4.3 instead of 5.8 us on the paper
+  trajectory, with the same forces to 3e-14 N): a stalled solve fails the
+  certificate and is retried from zero, like any non-optimal warm solve.
 * The linear index has a zero Hessian: qrqp then returns non-optimal vertices
   on about half of the demands. The Hessian is regularised by ``1e-12 I``
   (sqpmethod's ``convexify_strategy='regularize'``), which reaches the LP vertex
@@ -706,98 +710,126 @@ class _NlpsolBackend:
 
 def compiled_solve_function(config: ForceDistributionConfig, problem: _Problem | None = None,
                             solver: ca.Function | None = None) -> ca.Function:
-    """The solve the ``'compiled'`` method generates to C: ``z = [p, x0] -> w = [x, lam_x, lam_g, feas, kkt, total]``.
+    """One certified solve: ``z = [p, x0, lam_x0, lam_g0] -> w = [x, lam_x, lam_g, feas, kkt, total]``.
 
-    ``p`` is the solver parameter vector ``(phi, xdd, zdd, phidd, m, J)``, ``x0``
-    the primal start; see :class:`_CompiledBackend`. The block FMU of the force
-    distribution calls this same function (``fmu_plant/block_force.py``).
+    ``p`` is the solver parameter vector ``(phi, xdd, zdd, phidd, m, J)``,
+    ``x0, lam_x0, lam_g0`` the start; ``feas`` and ``kkt`` are the certificate of
+    ``_Problem.check`` and ``total`` the sum of the absolute values of the rest
+    (finite iff all of it is finite).
     """
     pb = _build_problem(config) if problem is None else problem
     if solver is None:
         solver = ca.nlpsol("force_sqp", "sqpmethod", pb.nlp, _sqp_options(config))
-    z = ca.MX.sym("z", N_PARAMS + pb.n_x)
-    p, x0 = z[:N_PARAMS], z[N_PARAMS:]
-    sol = solver(x0=x0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
+    nx, ng = pb.n_x, pb.n_g
+    z = ca.MX.sym("z", N_PARAMS + 2 * nx + ng)
+    p, x0 = z[:N_PARAMS], z[N_PARAMS:N_PARAMS + nx]
+    lam_x0, lam_g0 = z[N_PARAMS + nx:N_PARAMS + 2 * nx], z[N_PARAMS + 2 * nx:]
+    sol = solver(x0=x0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg, lam_x0=lam_x0, lam_g0=lam_g0)
     feas, kkt = pb.check(sol["x"], sol["lam_x"], sol["lam_g"], p)
     body = ca.vertcat(sol["x"], sol["lam_x"], sol["lam_g"], feas, kkt)
     total = ca.sum1(ca.fabs(body))
-    name = f"force_distribution_k{config.n_contacts}_{config.objective}"
+    name = f"force_solve_k{config.n_contacts}_{config.objective}"
     return ca.Function(name, [z], [ca.vertcat(body, total)], ["z"], ["w"])
 
 
-class _CompiledBackend:
-    """sqpmethod/qrqp plus the certificate, generated to C and called via ctypes.
+def warm_state_size(problem: _Problem) -> int:
+    """Length of the warm-start state of :func:`compiled_step_function`: ``x, lam_x, lam_g, is_warm``."""
+    return 2 * problem.n_x + problem.n_g + 1
 
-    The compiled function maps ``z = [p, x0]`` to ``w = [x, lam_x, lam_g, feas,
-    kkt, total]``, where ``feas`` and ``kkt`` are the certificate of
-    ``_Problem.check`` and ``total`` the sum of the absolute values of the rest
-    (finite iff all of it is finite). The multiplier guesses are zero, as in
-    :class:`_NlpsolBackend`.
+
+def _classify(w: Any, i_feas: int, feas_tol: Any, opt_tol: Any) -> Any:
+    """The :class:`Status` code of one solve from its certificate: 0 optimal, 1 infeasible, 2 failed."""
+    feas, kkt, total = w[i_feas], w[i_feas + 1], w[i_feas + 2]
+    return ca.if_else(total < ca.inf, ca.if_else(feas > feas_tol, 1, ca.if_else(kkt <= opt_tol, 0, 2)), 2)
+
+
+def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | None = None) -> ca.Function:
+    """One step of the ``'compiled'`` force distribution: ``(p, s, tol) -> (y, s_next)``, all of it in C.
+
+    ``p`` is the demand ``(phi, xdd, zdd, phidd, m, J)``, ``s`` the warm start
+    (the last optimum's ``x``, ``lam_x``, ``lam_g``, and ``is_warm``; zeros: a cold
+    start), ``tol = (feas_tol, opt_tol)``. ``y = [forces, status]`` and
+    ``s_next`` as in the module docstring: a warm solve that is not optimal is
+    retried once from zero; the state keeps an optimum only (when
+    ``config.warm_start``); non-finite forces of a failed solve are zeros. The
+    Python block and the block FMU (``fmu_plant/block_force.py``) both run this
+    function.
+
+    The warm start carries the multipliers: qrqp then starts from the previous
+    active set, which on the paper's trajectory saves a quarter of the solve
+    (5.8 -> 4.3 us, measured); where that stalls (unrelated demands, degenerate
+    optima: see the notes above) the certificate fails and the cold retry solves it.
+    """
+    pb = _build_problem(config) if problem is None else problem
+    solve = compiled_solve_function(config, pb)
+    nx, ng = pb.n_x, pb.n_g
+    n_s = warm_state_size(pb)
+    i_feas = 2 * nx + ng
+    p = ca.MX.sym("p", N_PARAMS)
+    s = ca.MX.sym("s", n_s)
+    tol = ca.MX.sym("tol", 2)
+    # A non-finite demand fails (the solver's C may drop a NaN, e.g. in fmax, and certify a wrong point).
+    demand_finite = ca.sum1(ca.fabs(p)) < ca.inf
+    w1 = solve(ca.vertcat(p, s[:n_s - 1]))
+    st1 = ca.if_else(demand_finite, _classify(w1, i_feas, tol[0], tol[1]), 2)
+    retry = ca.logic_and(ca.logic_and(st1 != 0, s[n_s - 1] != 0), demand_finite)
+    w = ca.if_else(retry, solve(ca.vertcat(p, ca.DM.zeros(n_s - 1))), w1, True)
+    st = ca.if_else(demand_finite, _classify(w, i_feas, tol[0], tol[1]), 2)
+    sol = w[:nx]
+    finite = ca.sum1(ca.fabs(sol)) < ca.inf
+    forces = ca.if_else(ca.logic_and(st == 2, ca.logic_not(finite)), ca.DM.zeros(nx), sol)
+    if config.warm_start:
+        optimal = st == 0
+        s_next = ca.if_else(optimal, ca.vertcat(w[:i_feas], 1), ca.DM.zeros(n_s))
+    else:
+        s_next = ca.DM.zeros(n_s)
+    name = f"force_step_k{config.n_contacts}_{config.objective}"
+    return ca.Function(name, [p, s, tol], [ca.vertcat(forces, st), s_next], ["p", "s", "tol"], ["y", "s_next"])
+
+
+_FROM_STEP = object()  # ForceDistribution._last: the status is the fast path's output
+
+
+class _CompiledBackend:
+    """:func:`compiled_step_function` generated to C and called via ctypes: one call per solve.
+
+    The demand, the warm state and the tolerances are the compiled function's
+    own input buffers (the block's inputs are gathered straight into the
+    demand), the forces and the status its output buffer.
     """
 
     def __init__(self, config: ForceDistributionConfig, problem: _Problem) -> None:
         self.config = config
         self.problem = problem
         self.n_x = problem.n_x
-        solver = ca.nlpsol("force_sqp", "sqpmethod", problem.nlp, _sqp_options(config))
-        self.interpreted = self._wrap(solver)
+        self.interpreted = compiled_step_function(config, problem)
         self.fast = compile_function(self.interpreted)
         # 1-D views of the (n, 1) Fortran-ordered ctypes buffers
-        self._in = self.fast.input_buffers[0].reshape(-1)
-        self._out = self.fast.output_buffers[0].reshape(-1)
-        if not (np.shares_memory(self._in, self.fast.input_buffers[0])
-                and np.shares_memory(self._out, self.fast.output_buffers[0])):
+        self.demand, s, tol = (b.reshape(-1) for b in self.fast.input_buffers)
+        self.y, s_next = (b.reshape(-1) for b in self.fast.output_buffers)
+        views = [(self.demand, 0), (s, 1), (tol, 2)]
+        if not all(np.shares_memory(v, self.fast.input_buffers[i]) for v, i in views) or not np.shares_memory(
+                self.y, self.fast.output_buffers[0]):
             raise RuntimeError("force_distribution: expected contiguous compiled buffers")
-        self._i_feas = 2 * problem.n_x + problem.n_g
-        self._x0 = self._in[N_PARAMS:]  # the warm start: views, so no slicing per solve
-        self._x = self._out[: problem.n_x]
+        self._s, self._s_next = s, s_next
+        tol[:] = (config.feas_tol, config.opt_tol)
         self._call = self.fast.call
-        self._feas_tol = config.feas_tol
-        self._opt_tol = config.opt_tol
-        self._warm = config.warm_start
         self.reset()
 
-    def _wrap(self, solver: ca.Function) -> ca.Function:
-        return compiled_solve_function(self.config, self.problem, solver)
-
     def reset(self) -> None:
-        self._x0[:] = 0.0
-        self._is_warm = False
+        self._s[:] = 0.0
+
+    def step(self) -> float:
+        """Solve for the demand in :attr:`demand`; the forces and status are in :attr:`y`. Returns the status code."""
+        self._call()
+        self._s[:] = self._s_next
+        return self.y[-1]
 
     def solve(self, params: np.ndarray | tuple[float, ...]) -> tuple[np.ndarray, Status]:
         """Solve for ``params``; the forces are a view of the output buffer (valid until the next solve)."""
-        self._in[:N_PARAMS] = params
-        was_warm = self._is_warm
-        x, status = self._attempt()
-        if status is not Status.OPTIMAL and was_warm:
-            self.reset()  # safety net: retry from x0 = 0
-            x, status = self._attempt()
-        return x, status
-
-    def _attempt(self) -> tuple[np.ndarray, Status]:
-        """One solve from the current warm start; updates or clears the warm start."""
-        out = self._out
-        self._call()
-        i = self._i_feas
-        feas, kkt, total = out[i:i + 3].tolist()
-        x = self._x
-        if not total < math.inf:  # also catches NaN
-            status = Status.FAILED
-        elif feas > self._feas_tol:
-            status = Status.INFEASIBLE
-        elif kkt <= self._opt_tol:
-            status = Status.OPTIMAL
-        else:
-            status = Status.FAILED
-        if status is Status.OPTIMAL and self._warm:
-            self._x0[:] = x
-            self._is_warm = True
-        else:
-            self._x0[:] = 0.0
-            self._is_warm = False
-            if status is Status.FAILED and not np.all(np.isfinite(x)):
-                return np.zeros(self.n_x), status
-        return x, status
+        self.demand[:] = params
+        code = self.step()
+        return self.y[:-1], Status(int(code))
 
 
 # -- the block -------------------------------------------------------------------------
@@ -866,7 +898,12 @@ class ForceDistribution(Block):
         self._inertia = config.inertia_for(config.mass)
         self._y = np.zeros(2 * k + 1)
         self._in_shape = (len(self.inputs),)
-        self.last_status: Status | None = None
+        self._last: Status | object | None = None
+        # The compiled path at the configured mass: the master gathers the four inputs into the demand.
+        self._fast_inputs = None
+        if isinstance(self._backend, _CompiledBackend) and not mass_input:
+            self._fast_inputs = self._backend.demand[:4]
+            self._backend.demand[4:] = (self._mass, self._inertia)
 
     # -- mass -------------------------------------------------------------------
     @property
@@ -878,6 +915,7 @@ class ForceDistribution(Block):
     def mass(self, value: float) -> None:
         self._mass = self._check_mass(value)
         self._inertia = self.config.inertia_for(self._mass)
+        self._restore_demand()
 
     @staticmethod
     def _check_mass(value: object) -> float:
@@ -926,8 +964,14 @@ class ForceDistribution(Block):
             j_default = self.config.inertia_for(m)
         inertia_f = j_default if inertia is None else self._check_inertia(inertia)
         x, status = self._backend.solve((phi_f, xdd, zdd, phidd, m, inertia_f))
-        self.last_status = status
+        self._restore_demand()
+        self._last = status
         return x.reshape(self.n_contacts, 2).copy(), status
+
+    def _restore_demand(self) -> None:
+        """After a :meth:`solve` for another mass: the fast path's demand at :attr:`mass` again."""
+        if self._fast_inputs is not None:
+            self._backend.demand[4:] = (self._mass, self._inertia)
 
     @staticmethod
     def _demand(phi: object, acc: object) -> tuple[float, float, float, float]:
@@ -959,30 +1003,52 @@ class ForceDistribution(Block):
         return inertia
 
     # -- block interface ----------------------------------------------------------
+    @property
+    def input_buffer(self) -> np.ndarray | None:
+        """Where the master gathers the inputs: the compiled solver's own demand (no copy per step)."""
+        return self._fast_inputs
+
     def step(self, t: float, u: np.ndarray) -> np.ndarray:
         """Outputs ``[F_x^1, F_z^1, ..., F_z^k, status]`` for inputs ``u`` (reused buffer)."""
         if not isinstance(u, np.ndarray) or u.shape != self._in_shape:
             u = np.asarray(u, dtype=float)
             if u.shape != self._in_shape:
                 raise SignalError(f"force: expected inputs of shape {self._in_shape}, got {u.shape}")
+        backend = self._backend
+        if self._fast_inputs is not None:  # compiled, the nominal mass: u is (a copy into) the demand
+            if u is not self._fast_inputs:
+                self._fast_inputs[:] = u
+            if backend.step() != 0.0:
+                self._check_finite(u)  # a non-finite demand is the caller's error, not a failed solve
+            self._last = _FROM_STEP
+            return backend.y
         values = u.tolist()
-        phi, xdd, zdd, phidd = values[:4]
-        if not (math.isfinite(phi) and math.isfinite(xdd) and math.isfinite(zdd)
-                and math.isfinite(phidd)):
-            raise SignalError(f"force: expected finite inputs, got {u}")
+        self._check_finite(u)
         if self.mass_input:  # this step only: :attr:`mass` keeps the configured value
             mass = self._check_mass(values[4])
             inertia = self.config.inertia_for(mass)
         else:
             mass, inertia = self._mass, self._inertia
-        x, status = self._backend.solve((phi, xdd, zdd, phidd, mass, inertia))
-        self.last_status = status
+        x, status = backend.solve((*values[:4], mass, inertia))
+        self._last = status
         y = self._y
         y[:-1] = x
         y[-1] = status  # an IntEnum: its code
         return y
 
+    @staticmethod
+    def _check_finite(u: np.ndarray) -> None:
+        if not all(math.isfinite(v) for v in u.tolist()[:4]):
+            raise SignalError(f"force: expected finite inputs, got {u}")
+
+    @property
+    def last_status(self) -> Status | None:
+        """Status of the last :meth:`step` or :meth:`solve` (None after :meth:`reset`)."""
+        if self._last is _FROM_STEP:  # the fast path leaves the status in the output buffer only
+            return Status(int(self._backend.y[-1]))
+        return self._last
+
     def reset(self) -> None:
         """Clear the warm start (the block has no other state)."""
         self._backend.reset()
-        self.last_status = None
+        self._last = None

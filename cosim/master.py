@@ -258,10 +258,10 @@ class Master:
             if start.shape != (width,):
                 raise WiringError(f"{n}.initial_outputs(): expected shape {(width,)}, got {start.shape}")
             bus[self._cols[n]] = start
-        # Per block, in order: (step, input columns, input buffer, first and last output column, every).
+        # Per block, in order: (step, input columns, input buffer, output columns, every).
         stages = [(self.blocks[n].step, self._in_cols[n] if len(self._in_cols[n]) else None,
-                   self._input_buffer(self.blocks[n]),
-                   self._cols[n].start, self._cols[n].stop, self.every.get(n, 1)) for n in self._order]
+                   self._input_buffer(self.blocks[n]), self._cols[n], self.every.get(n, 1)) for n in self._order]
+        every_step = all(stage[-1] == 1 for stage in stages)  # then the loop skips the k % every test
         plant, h = self.plant, self.step
         out_lo, out_hi = self._cols[plant.name].start, self._cols[plant.name].stop
         plant_cols = self._in_cols[plant.name]
@@ -278,11 +278,11 @@ class Master:
                 bus[out_lo:out_hi] = get_outputs()
                 if jacobi:
                     prev[:] = bus
-                for step, cols, u, lo, hi, every in stages:
-                    if every == 1 or k % every == 0:
+                for step, cols, u, out, every in stages:
+                    if every_step or k % every == 0:
                         if cols is not None:  # None: a block without inputs (the trajectory)
                             prev.take(cols, out=u, mode="clip")  # indices are in range: clip skips a buffer
-                        bus[lo:hi] = step(t, u)
+                        bus[out] = step(t, u)
                 row = data[k]
                 row[:] = bus
                 n_rows = k + 1

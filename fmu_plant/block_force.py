@@ -11,12 +11,6 @@ from fmu_plant.block_models import POSITIVE, BlockModel, BlockParam, BlockState,
 __all__ = ["force_model", "load_model"]
 
 
-def _classify(w: Any, i_feas: int, feas_tol: Any, opt_tol: Any) -> Any:
-    """The status of one solve, as ``_CompiledBackend._attempt``: 0 optimal, 1 infeasible, 2 failed."""
-    feas, kkt, total = w[i_feas], w[i_feas + 1], w[i_feas + 2]
-    return ca.if_else(total < ca.inf, ca.if_else(feas > feas_tol, 1, ca.if_else(kkt <= opt_tol, 0, 2)), 2)
-
-
 def force_model(scn: Any, configs: Any) -> BlockModel:
     """The force distribution: the compiled sqpmethod + qrqp solve, its warm start and retry as state."""
     from controllers.force_distribution import (
@@ -25,8 +19,9 @@ def force_model(scn: Any, configs: Any) -> BlockModel:
         MASS_INPUT,
         N_PARAMS,
         _build_problem,
-        compiled_solve_function,
+        compiled_step_function,
         force_output_names,
+        warm_state_size,
     )
 
     cfg = configs.force
@@ -43,9 +38,9 @@ def force_model(scn: Any, configs: Any) -> BlockModel:
     units.update({name: "N" for name in outputs[:-1]})
     units["force.status"] = "1"
     problem = _build_problem(cfg)
-    solve = compiled_solve_function(cfg, problem)
-    nx = problem.n_x
-    i_feas = 2 * nx + problem.n_g
+    step_function = compiled_step_function(cfg, problem)  # the Python block's compiled step, the same C
+    nx, ng = problem.n_x, problem.n_g
+    n_s = warm_state_size(problem)
 
     params: list[BlockParam] = []
     if not mass_input:
@@ -61,7 +56,7 @@ def force_model(scn: Any, configs: Any) -> BlockModel:
                              "tolerance of the KKT check: above it the status is 2 (failed)", "tunable", 0.0))
     index = {prm.name: i for i, prm in enumerate(params)}
     npar = len(params)
-    t, x, u, p = _symbols(nx + 1, len(inputs), npar)
+    t, x, u, p = _symbols(n_s, len(inputs), npar)
     mass = u[4] if mass_input else p[index["force.mass"]]
     if cfg.inertia is not None:
         inertia = p[index["force.inertia"]]
@@ -70,28 +65,17 @@ def force_model(scn: Any, configs: Any) -> BlockModel:
     demand = ca.vertcat(u[0], u[1], u[2], u[3], mass, inertia)
     if demand.size1() != N_PARAMS:
         raise ValueError("force: the solver parameters do not match N_PARAMS")
-    feas_tol, opt_tol = p[index["force.feas_tol"]], p[index["force.opt_tol"]]
-    warm, was_warm = x[:nx], x[nx]
-    w1 = solve(ca.vertcat(demand, warm))
-    st1 = _classify(w1, i_feas, feas_tol, opt_tol)
-    # The safety net of _CompiledBackend.solve: a warm start that did not reach the optimum is retried from 0.
-    retry = ca.logic_and(st1 != 0, was_warm != 0)
-    w = ca.if_else(retry, solve(ca.vertcat(demand, ca.DM.zeros(nx))), w1, True)
-    st = _classify(w, i_feas, feas_tol, opt_tol)
-    sol = w[:nx]
-    finite = ca.sum1(ca.fabs(sol)) < ca.inf
-    forces = ca.if_else(ca.logic_and(st == 2, ca.logic_not(finite)), ca.DM.zeros(nx), sol)
-    if cfg.warm_start:
-        optimal = st == 0
-        x_next = ca.vertcat(ca.if_else(optimal, sol, ca.DM.zeros(nx)), optimal)
-    else:
-        x_next = ca.DM.zeros(nx + 1)
-    y = ca.vertcat(forces, st)
+    tol = ca.vertcat(p[index["force.feas_tol"]], p[index["force.opt_tol"]])
+    y, x_next = step_function(demand, x, tol)
     status = ca.if_else(mass > 0, 0, 1) if mass_input else ca.DM(0.0)
-    init, step = _functions("force", nx + 1, len(inputs), npar, ca.DM.zeros(nx + 1), (y, x_next, status),
+    init, step = _functions("force", n_s, len(inputs), npar, ca.DM.zeros(n_s), (y, x_next, status),
                             p, t, x, u)
     states = tuple(BlockState(f"force.state.warm_start[{i + 1}]", "N", "primal warm start of the next solve (the "
                               "last optimum, or 0)") for i in range(nx))
+    states += tuple(BlockState(f"force.state.lam_x[{i + 1}]", "N", "multiplier of the force bounds at the last "
+                               "optimum (warm start), or 0") for i in range(nx))
+    states += tuple(BlockState(f"force.state.lam_g[{i + 1}]", "1", "multiplier of the constraints at the last "
+                               "optimum (warm start), or 0") for i in range(ng))
     states += (BlockState("force.state.is_warm", "1", "1 if the warm start holds an optimum, else 0"),)
     messages = (f"{MASS_INPUT}: expected a finite mass > 0 kg",)
     return BlockModel("force", "tentacle_force",

@@ -46,17 +46,21 @@ def _trajectory(blk: TrajectoryBlock) -> Step:
 
 
 def _force(blk: ForceDistribution) -> Step:
-    """The compiled solve with its warm start, retry and certificate, as documented in force_distribution."""
-    backend = blk._backend
-    fast = compile_function(backend.interpreted)
-    cfg, n_x = blk.config, blk.problem.n_x
-    i_feas = 2 * n_x + blk.problem.n_g
-    x0 = np.zeros(n_x)
+    """The certified solve with its warm start (x and multipliers), retry and classification, in plain Python.
+
+    The solve is the interpreted CasADi function (not the generated C); everything around it follows the module
+    docstring of force_distribution, independently of compiled_step_function.
+    """
+    from controllers.force_distribution import compiled_solve_function
+
+    cfg, n_x, n_g = blk.config, blk.problem.n_x, blk.problem.n_g
+    solve = compiled_solve_function(cfg, blk.problem)
+    i_feas = 2 * n_x + n_g
+    start = np.zeros(2 * n_x + n_g)  # x0, lam_x0, lam_g0
     warm = [False]
 
     def attempt(params: tuple[float, ...]) -> tuple[np.ndarray, Status]:
-        (w,) = fast(np.concatenate([params, x0]))
-        w = w.ravel().copy()
+        w = np.asarray(solve(np.concatenate([params, start]))).ravel()
         feas, kkt, total = w[i_feas], w[i_feas + 1], w[i_feas + 2]
         x = w[:n_x]
         if not total < math.inf:
@@ -68,7 +72,7 @@ def _force(blk: ForceDistribution) -> Step:
         else:
             status = Status.FAILED
         warm[0] = status is Status.OPTIMAL and cfg.warm_start
-        x0[:] = x if warm[0] else 0.0
+        start[:] = w[:i_feas] if warm[0] else 0.0
         if status is Status.FAILED and not np.all(np.isfinite(x)):
             x = np.zeros(n_x)
         return x, status
@@ -80,7 +84,7 @@ def _force(blk: ForceDistribution) -> Step:
         was_warm = warm[0]
         x, status = attempt(params)
         if status is not Status.OPTIMAL and was_warm:
-            x0[:] = 0.0
+            start[:] = 0.0
             x, status = attempt(params)
         return np.array([*x, float(status)])
 

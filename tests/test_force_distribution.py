@@ -384,16 +384,16 @@ def test_generated_code_equals_interpreted(paper_quadratic, paper_linear):
     rng = np.random.default_rng(SEED + 11)
     for cfg in (paper_quadratic, paper_linear):
         backend = solver(cfg, "compiled")._backend
+        demand, state, tol = (b.reshape(-1) for b in backend.fast.input_buffers)
         for _ in range(200):
             phi, acc, mass = random_demand(rng)
-            z = backend._in.copy()  # the current warm start, as the C code sees it
-            z[:6] = [phi, *acc, mass, cfg.inertia_for(mass)]
-            expected = np.asarray(backend.interpreted(z)).ravel()
-            backend._in[:] = z
+            demand[:] = [phi, *acc, mass, cfg.inertia_for(mass)]
+            expected = [np.asarray(v).ravel() for v in backend.interpreted(demand, state, tol)]
             backend.fast.call()
-            got = backend._out.copy()
-            np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-11)
-            backend._in[6:] = got[: z.size - 6]  # walk along warm starts as in use
+            got = [b.reshape(-1).copy() for b in backend.fast.output_buffers]
+            for g, e in zip(got, expected, strict=True):
+                np.testing.assert_allclose(g, e, rtol=1e-12, atol=1e-11)
+            state[:] = got[1]  # walk along warm starts as in use
 
 
 def test_compiled_certificate_equals_python_checks(paper_quadratic, paper_linear):
