@@ -121,6 +121,7 @@ def render_block_data(model: BlockModel, table: list[Variable], guid: str, sizes
         "#ifndef TENTACLE_MODEL_DATA_H",
         "#define TENTACLE_MODEL_DATA_H",
         f'#define MODEL_GUID "{guid}"',
+        "#define MODEL_NX 0 /* no continuous states */",
         f"#define MODEL_NXD {_count(len(model.states))}",
         f"#define MODEL_NU {_count(len(model.inputs))}",
         f"#define MODEL_NP {_count(len(model.params))}",

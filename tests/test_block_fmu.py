@@ -396,3 +396,28 @@ def test_communication_step_of_several_block_steps(recordings, block_fmus, fmi):
     finally:
         fmu.close()
     assert_close(y, ref[::5])
+
+
+# -- sanitizer fuzzing --------------------------------------------------------------------------------------------
+
+FUZZ_CASES = [(kind, 2) for kind in BLOCK_KINDS] + [("trajectory", 3), ("force", 3)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("kind", "fmi"), FUZZ_CASES)
+def test_fuzzed_call_sequences_on_sanitizer_builds(block_fmus, tmp_path_factory, kind, fmi):
+    """tests/fuzz/fmu_fuzz.c (random call sequences: bad VRs, NaN, bad step sizes, illegal sequences, corrupted
+    states) on the block FMU's sources compiled with ASan/UBSan/LSan: no report, crash or hang."""
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "fuzz"))
+    from sanitize import build_fuzzer, run_fuzzer, sanitizers_available
+
+    work = tmp_path_factory.mktemp(f"fuzz-{kind}-{fmi}")
+    if not sanitizers_available(work / "probe"):
+        pytest.skip("the C compiler cannot build with -fsanitize=address,undefined")
+    exe = build_fuzzer(block_fmus(kind, fmi=fmi), str(fmi), work)
+    status, out, summary = run_fuzzer(exe, seed=16, sequences=2000)
+    assert summary, out[-4000:]
+    assert status == 0 and summary["failures"] == 0, out[-20000:]
+    assert summary["sequences"] == 2000 and summary["calls"] > 20_000

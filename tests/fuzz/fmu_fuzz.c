@@ -350,7 +350,7 @@ static void run_call(const Call *call) {
     case OP_GET_DER:
     case OP_GET_STATES:
     case OP_GET_NOMINALS: {
-        size_t n = pick(&s, 6) ? MODEL_NX : (size_t)pick(&s, 2 * MODEL_NX);
+        size_t n = pick(&s, 6) ? MODEL_NX : (size_t)pick(&s, 2 * MODEL_NX + 1);
         double *x = doubles(n);
         int null = pick(&s, 15) == 0;
         const char *name = "";
@@ -643,7 +643,7 @@ static void run_call(const Call *call) {
     case OP_GET_DER:
     case OP_GET_STATES:
     case OP_GET_NOMINALS: {
-        size_t n = pick(&s, 6) ? MODEL_NX : (size_t)pick(&s, 2 * MODEL_NX);
+        size_t n = pick(&s, 6) ? MODEL_NX : (size_t)pick(&s, 2 * MODEL_NX + 1);
         double *x = doubles(n);
         int null = pick(&s, 15) == 0;
         const char *name = "";

@@ -24,8 +24,10 @@
 
 /* The wrappers refuse Model Exchange instances of this core. */
 #define CORE_CO_SIMULATION_ONLY 1
-/* No continuous states (the Model Exchange entry points are never reached). */
-#define MODEL_NX 0
+/* No continuous states: model_data.h defines MODEL_NX 0 (the Model Exchange entry points are never reached). */
+#if MODEL_NX != 0
+#error "a discrete-time block has no continuous states (MODEL_NX 0)"
+#endif
 
 typedef enum { CORE_OK = 0, CORE_WARNING = 1, CORE_DISCARD = 2, CORE_ERROR = 3, CORE_FATAL = 4 } CoreStatus;
 
