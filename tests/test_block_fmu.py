@@ -421,3 +421,24 @@ def test_fuzzed_call_sequences_on_sanitizer_builds(block_fmus, tmp_path_factory,
     assert summary, out[-4000:]
     assert status == 0 and summary["failures"] == 0, out[-20000:]
     assert summary["sequences"] == 2000 and summary["calls"] > 20_000
+
+
+@pytest.mark.slow
+def test_state_before_initialization_and_a_corrupted_state(block_fmus):
+    fmu = BlockFmu(block_fmus("load"), start_time=0.5)
+    try:
+        fmu.fmu.setupExperiment(startTime=0.5)
+        early = fmu.get_state()
+        fmu.set_state(early)  # a state of the instantiated phase is a state of this FMU
+        fmu.fmu.enterInitializationMode()
+        fmu.fmu.exitInitializationMode()
+        blob = bytearray(fmu.serialize(fmu.get_state()))
+        blob[23] ^= 0xFF  # the sign and exponent byte of the time (offset 16, little-endian)
+        with pytest.raises(FMICallException):
+            fmu.deserialize(bytes(blob))
+        with pytest.raises(FMICallException):
+            fmu.deserialize(bytes(blob[:-8]))
+        fmu.do_step(0.5, 1e-3)
+        assert fmu.get(["load.state.has_prev"])[0] == 1.0
+    finally:
+        fmu.close()

@@ -61,7 +61,9 @@ const char *core_state_problem(const CoreState *s) {
     if (!single_known_phase(s->phase)) return "unknown phase";
     if (!isfinite(s->start) || !isfinite(s->time)) return "time is not finite";
     if (!(s->steps >= 0.0 && s->steps <= 1e15 && s->steps == floor(s->steps))) return "step count is not an integer";
-    if (s->time != s->start + s->steps * MODEL_DT) return "time is not start + steps * dt";
+    /* before initialization the start time is not fixed yet (fmi2SetupExperiment sets time only) */
+    if (s->phase != PHASE_INSTANTIATED && s->time != s->start + s->steps * MODEL_DT)
+        return "time is not start + steps * dt";
     if (!core_finite(s->x, MODEL_NXD)) return "a state is not finite";
     if (!core_finite(s->u, MODEL_NU)) return "an input is not finite";
     for (int i = 0; i < MODEL_NP; i++) {
