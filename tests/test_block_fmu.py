@@ -396,3 +396,49 @@ def test_communication_step_of_several_block_steps(recordings, block_fmus, fmi):
     finally:
         fmu.close()
     assert_close(y, ref[::5])
+
+
+# -- sanitizer fuzzing --------------------------------------------------------------------------------------------
+
+FUZZ_CASES = [(kind, 2) for kind in BLOCK_KINDS] + [("trajectory", 3), ("force", 3)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("kind", "fmi"), FUZZ_CASES)
+def test_fuzzed_call_sequences_on_sanitizer_builds(block_fmus, tmp_path_factory, kind, fmi):
+    """tests/fuzz/fmu_fuzz.c (random call sequences: bad VRs, NaN, bad step sizes, illegal sequences, corrupted
+    states) on the block FMU's sources compiled with ASan/UBSan/LSan: no report, crash or hang."""
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "fuzz"))
+    from sanitize import build_fuzzer, run_fuzzer, sanitizers_available
+
+    work = tmp_path_factory.mktemp(f"fuzz-{kind}-{fmi}")
+    if not sanitizers_available(work / "probe"):
+        pytest.skip("the C compiler cannot build with -fsanitize=address,undefined")
+    exe = build_fuzzer(block_fmus(kind, fmi=fmi), str(fmi), work)
+    status, out, summary = run_fuzzer(exe, seed=16, sequences=2000)
+    assert summary, out[-4000:]
+    assert status == 0 and summary["failures"] == 0, out[-20000:]
+    assert summary["sequences"] == 2000 and summary["calls"] > 20_000
+
+
+@pytest.mark.slow
+def test_state_before_initialization_and_a_corrupted_state(block_fmus):
+    fmu = BlockFmu(block_fmus("load"), start_time=0.5)
+    try:
+        fmu.fmu.setupExperiment(startTime=0.5)
+        early = fmu.get_state()
+        fmu.set_state(early)  # a state of the instantiated phase is a state of this FMU
+        fmu.fmu.enterInitializationMode()
+        fmu.fmu.exitInitializationMode()
+        blob = bytearray(fmu.serialize(fmu.get_state()))
+        blob[23] ^= 0xFF  # the sign and exponent byte of the time (offset 16, little-endian)
+        with pytest.raises(FMICallException):
+            fmu.deserialize(bytes(blob))
+        with pytest.raises(FMICallException):
+            fmu.deserialize(bytes(blob[:-8]))
+        fmu.do_step(0.5, 1e-3)
+        assert fmu.get(["load.state.has_prev"])[0] == 1.0
+    finally:
+        fmu.close()
