@@ -4,13 +4,15 @@ Runs the paper's mass sweep (``object.m`` over 0.8..1.4 kg, full horizon, DSMC
 only) twice, in one invocation:
 
 1. sequentially, in this process: the points one after another through the
-   code a sweep worker runs (``run_point``: one assembled loop kept and reset
+   code a sweep worker runs (``run_point``: one assembled loop, built before the
+   timing as the workers build theirs in the sweep's start-up, kept and reset
    from point to point, run, summarize);
 2. as ``tentacle-cosim sweep`` does it: an embedded local Dask cluster of
    ``--workers`` processes (default 2), into a temporary directory.
 
 It prints both wall times and the speed-up, with and without the cluster's
-start-up (spawning the worker processes and importing the toolchain in them),
+start-up (spawning the worker processes, importing the toolchain and assembling
+the loop in them),
 and the throughput the machine offers to that many concurrent processes right
 now (a shared machine offers less than its CPU count), and checks that both
 give the same metrics. The FMU and the controllers' C come from the build
@@ -59,11 +61,15 @@ def sequential(plan) -> tuple[float, list[dict]]:
     """Run the points of ``plan`` one after another in this process, as one worker runs them.
 
     The same code as a sweep worker (:func:`cosim.sweep.run_point`, which keeps one
-    assembled loop and resets it from point to point), starting without a kept loop.
+    assembled loop and resets it from point to point). The loop is assembled first,
+    untimed, as each worker assembles it during the sweep's start-up
+    (:func:`cosim.sweep.prime_worker`): both sides are timed from a ready loop.
     """
-    from cosim.sweep import point_task, release_worker_loop, run_point
+    from cosim.sweep import point_task, prime_worker, release_worker_loop, run_point
 
     release_worker_loop()
+    first = plan.points[0]
+    prime_worker(point_task(plan, first), plan.plants[first.plant].data)
     rows = []
     started = time.perf_counter()
     for p in plan.points:

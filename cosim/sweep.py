@@ -774,6 +774,20 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     return asm
 
 
+def prime_worker(task: Mapping[str, Any], fmu_data: bytes) -> None:
+    """Assemble this worker's kept loop for ``task`` (see :func:`worker_loop`) without running it.
+
+    A point that cannot be assembled is left to its run, which records the error.
+    """
+    path = local_fmu(fmu_data, task["fmu_sha256"], task["fmu_name"])
+    data = copy.deepcopy(dict(task["scenario"]))
+    data["plant"]["fmu"] = str(path)
+    try:
+        worker_loop(Scenario(data, task["source"]), path)
+    except (ValueError, TypeError, RuntimeError):
+        release_worker_loop()
+
+
 def release_worker_loop() -> None:
     """Drop this process's kept loop (the next point builds a new one)."""
     _WORKER_LOOP.clear()
@@ -1060,6 +1074,10 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
         label = cluster.label
         try:
             _warm_up(pending[0], plan.plants[pending[0].plant])  # before any run is submitted
+            # Every worker assembles the loop of the first point now (imports, IK start, compiled C loaded,
+            # FMU instantiated): part of the start-up; points that differ in plant parameters only reuse it.
+            first = pending[0]
+            cluster.client.run(prime_worker, point_task(plan, first), plan.plants[first.plant].data)
         except BaseException:
             cluster.close()
             raise
