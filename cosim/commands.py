@@ -13,6 +13,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from cosim.run import run_scenario
     from cosim.scenario import load, parse_set
 
+    if args.scenario and args.scenario.lower().endswith(".ssp"):
+        return _run_ssp(args)
+    for option, value in (("--ordering", args.ordering), ("--step", args.step), ("--stop", args.stop)):
+        if value is not None:
+            raise ValueError(f"{option}: only for an SSP file (a scenario sets it with --set simulation....), "
+                             f"got a scenario {args.scenario or 'paper'!r}")
     overrides = parse_set(args.set or [])
     if args.arm_model:
         overrides.setdefault("plant", {})["arm_model"] = args.arm_model
@@ -34,6 +40,44 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not summary.get("completed", False):
         print(f"run did not complete: {summary.get('message')}", file=sys.stderr)
         return 1
+    return 0
+
+
+def _run_ssp(args: argparse.Namespace) -> int:
+    from cosim.interrupt import EXIT_INTERRUPTED, StopRequest
+    from cosim.ssp_run import run_ssp_file
+
+    for option, value in (("--set", args.set), ("--controller", args.controller), ("--arm-model", args.arm_model)):
+        if value:
+            raise ValueError(f"{option}: only for a scenario; an SSP run takes --ordering, --step and --stop, "
+                             f"got {option} with {args.scenario}")
+    out = Path(args.out)
+    with StopRequest() as stop:
+        summary = run_ssp_file(args.scenario, out, step=args.step, stop=args.stop, ordering=args.ordering,
+                               show_progress=not args.quiet, figures=not args.no_figures, stop_request=stop)
+    if summary.get("interrupted"):
+        print(f"tentacle-cosim run: interrupted; what was recorded is in {out}/", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    keys = ["rms_error_cycle1_m", "rms_error_cycle2_m", "max_abs_force_N", "max_constraint_drift_m", "ordering",
+            "step_s", "real_time_factor"]
+    print(json.dumps({k: summary.get(k) for k in keys if k in summary}, indent=2))
+    print(f"results in {out}/ (results.csv, summary.json)")
+    if not summary.get("completed", False):
+        print(f"run did not complete: {summary.get('message')}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from cosim.scenario import load, parse_set
+    from cosim.ssp_export import export_ssp
+
+    scn = load(args.scenario, parse_set(args.set or []))
+    name = args.scenario or "paper"
+    out = Path(args.output) if args.output else Path(f"{Path(name).stem}.ssp")
+    if out.is_dir():
+        raise ValueError(f"-o {out}: expected a file path for the SSP, got a directory (e.g. -o {out / 'paper.ssp'})")
+    print(export_ssp(scn, out, fmi=args.fmi, force=args.force))
     return 0
 
 
@@ -76,6 +120,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive(name: str):
+    from cosim.cli import positive_float_option
+
+    return positive_float_option(name)
+
+
 #: What ``plot`` renders into a run directory (may differ from the manifest: plot rewrites them).
 FIGURES = ("figures/", "animation.gif")
 
@@ -92,7 +142,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog="exit status: 0 completed, 1 the run diverged (what was recorded is saved), 2 bad input (nothing "
                "written), 130 interrupted (what was recorded is saved, \"interrupted\": true).")
     r.add_argument("scenario", nargs="?",
-                   help="a built-in scenario name (see 'tentacle-cosim scenarios') or a TOML file (default: paper)")
+                   help="a built-in scenario name (see 'tentacle-cosim scenarios'), a TOML file (default: paper), "
+                        "or an SSP 1.0 archive FILE.ssp (every component an FMU, run by our master)")
     r.add_argument("--out", default="results", help="output directory (default: ./results)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set plant.parameters.object.m=1.4 (repeatable)")
@@ -100,7 +151,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--arm-model", choices=["lightweight", "distributed"], help="override plant.arm_model")
     r.add_argument("--no-figures", action="store_true", help="skip the figures and the animation")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi"],
+                   help="SSP only: the master's ordering (default: the SSP's tentacle-cosim annotation, else jacobi)")
+    r.add_argument("--step", type=_positive("--step"), help="SSP only: communication step (s), default the SSP's")
+    r.add_argument("--stop", type=_positive("--stop"), help="SSP only: stop time (s), default the SSP's stopTime")
     r.set_defaults(func=_cmd_run)
+
+    e = sub.add_parser(
+        "export-ssp", help="write a scenario's closed loop as an SSP 1.0 archive", allow_abbrev=False,
+        description="Write the plant and the controller blocks of a scenario (default: paper) as FMUs in an SSP 1.0 "
+                    "archive: SystemStructure.ssd with every connection of the master's wiring, the parameter "
+                    "values (resources/*.ssv) and the default experiment (start, stop; step and ordering in a "
+                    "tentacle-cosim annotation). 'tentacle-cosim run FILE.ssp' runs it back.",
+        epilog="exit status: 0 written, 2 bad input or a build error (nothing written).")
+    e.add_argument("scenario", nargs="?", help="a built-in scenario name or a TOML file (default: paper)")
+    e.add_argument("-o", "--output", metavar="FILE.ssp", help="the archive (default: ./<scenario>.ssp)")
+    e.add_argument("--fmi", choices=["2", "3"], default="2", help="FMI version of the FMUs (default 2)")
+    e.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
+    e.add_argument("--force", action="store_true", help="rebuild the block FMUs even if cached")
+    e.set_defaults(func=_cmd_export_ssp)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios", allow_abbrev=False,
                        description="List the built-in scenarios, one line each: the name (for 'run', 'analyze', "

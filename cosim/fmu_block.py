@@ -358,3 +358,50 @@ class FmuBlock:
             self.close()
         except Exception:  # noqa: BLE001 - never raise from a finalizer
             pass
+
+
+class FmuStepBlock:
+    """A Co-Simulation FMU as a master block (beside the plant): ``step`` sets the inputs and does one step.
+
+    ``step(t, u)`` sets ``u`` (the inputs at ``t``), calls ``doStep(t, dt)`` and
+    returns the outputs after the step: what every other component reads until
+    this one steps again. That is a sampled block's output for ``[t, t + dt]``
+    (a block FMU computes it from the inputs at ``t``), and a continuous FMU's
+    output at ``t + dt``. :meth:`reset` (called by :meth:`Master.run`
+    before the first step) instantiates and initializes the FMU at
+    ``start_time``; :meth:`initial_outputs` are its outputs after
+    initialization, what a delayed (Jacobi) connection carries at the start.
+    :meth:`close` frees it (the caller's job: the master closes only its plant).
+
+    Parameters
+    ----------
+    fmu : FmuBlock
+        The FMU (not initialized); its name, inputs, outputs and units are the block's.
+    dt : float
+        The communication step (s).
+    start_time : float
+        Where :meth:`reset` initializes the FMU (s).
+    """
+
+    def __init__(self, fmu: FmuBlock, dt: float, start_time: float = 0.0) -> None:
+        self.fmu, self.dt, self.start_time = fmu, float(dt), float(start_time)
+        self.name, self.inputs, self.outputs, self.units = fmu.name, fmu.inputs, fmu.outputs, fmu.units
+
+    @property
+    def input_buffer(self) -> np.ndarray:
+        return self.fmu.input_buffer
+
+    def reset(self) -> None:
+        self.fmu.close()
+        self.fmu.initialize(self.start_time)
+
+    def initial_outputs(self) -> np.ndarray:
+        return self.fmu.get_outputs().copy()
+
+    def step(self, t: float, u: np.ndarray) -> np.ndarray:
+        self.fmu.set_inputs(u)
+        self.fmu.do_step(t, self.dt)
+        return self.fmu.get_outputs()
+
+    def close(self) -> None:
+        self.fmu.close()
