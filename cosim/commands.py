@@ -151,8 +151,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--arm-model", choices=["lightweight", "distributed"], help="override plant.arm_model")
     r.add_argument("--no-figures", action="store_true", help="skip the figures and the animation")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi"],
-                   help="SSP only: the master's ordering (default: the SSP's tentacle-cosim annotation, else jacobi)")
+    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi", "parallel"],
+                   help="SSP only: the master's ordering, or 'parallel', the FMI importers' scheme (outputs read "
+                        "after each FMU's step); default: the SSP's tentacle-cosim annotation, else parallel")
     r.add_argument("--step", type=_positive("--step"), help="SSP only: communication step (s), default the SSP's")
     r.add_argument("--stop", type=_positive("--stop"), help="SSP only: stop time (s), default the SSP's stopTime")
     r.set_defaults(func=_cmd_run)

@@ -363,15 +363,21 @@ class FmuBlock:
 class FmuStepBlock:
     """A Co-Simulation FMU as a master block (beside the plant): ``step`` sets the inputs and does one step.
 
-    ``step(t, u)`` sets ``u`` (the inputs at ``t``), calls ``doStep(t, dt)`` and
-    returns the outputs after the step: what every other component reads until
-    this one steps again. That is a sampled block's output for ``[t, t + dt]``
-    (a block FMU computes it from the inputs at ``t``), and a continuous FMU's
-    output at ``t + dt``. :meth:`reset` (called by :meth:`Master.run`
-    before the first step) instantiates and initializes the FMU at
-    ``start_time``; :meth:`initial_outputs` are its outputs after
-    initialization, what a delayed (Jacobi) connection carries at the start.
-    :meth:`close` frees it (the caller's job: the master closes only its plant).
+    ``step(t, u)`` sets ``u`` (the inputs at ``t``) and calls ``doStep(t, dt)``;
+    what it returns depends on ``read``:
+
+    ``"before"``: the outputs read after setting the inputs, before the step:
+        ``y(t)`` with the inputs at ``t`` (direct feedthrough), what a Python
+        block's ``step(t, u)`` returns. Our block FMUs compute exactly that.
+    ``"after"``: the outputs after the step (``y(t + dt)`` with the inputs
+        held at their values of ``t``): what the FMI importers' parallel
+        (Jacobi) schemes pass on at the next communication point.
+
+    :meth:`reset` (called by :meth:`Master.run` before the first step)
+    instantiates and initializes the FMU at ``start_time``;
+    :meth:`initial_outputs` are its outputs after initialization, what a
+    delayed (Jacobi) connection carries at the start. :meth:`close` frees it
+    (the caller's job: the master closes only its plant).
 
     Parameters
     ----------
@@ -381,11 +387,18 @@ class FmuStepBlock:
         The communication step (s).
     start_time : float
         Where :meth:`reset` initializes the FMU (s).
+    read : {"before", "after"}
+        When the outputs are read, relative to the step.
     """
 
-    def __init__(self, fmu: FmuBlock, dt: float, start_time: float = 0.0) -> None:
-        self.fmu, self.dt, self.start_time = fmu, float(dt), float(start_time)
+    READS = ("before", "after")
+
+    def __init__(self, fmu: FmuBlock, dt: float, start_time: float = 0.0, read: str = "before") -> None:
+        if read not in self.READS:
+            raise ValueError(f"read: expected one of {self.READS}, got {read!r}")
+        self.fmu, self.dt, self.start_time, self.read = fmu, float(dt), float(start_time), read
         self.name, self.inputs, self.outputs, self.units = fmu.name, fmu.inputs, fmu.outputs, fmu.units
+        self._out = np.zeros(len(self.outputs))
 
     @property
     def input_buffer(self) -> np.ndarray:
@@ -399,9 +412,14 @@ class FmuStepBlock:
         return self.fmu.get_outputs().copy()
 
     def step(self, t: float, u: np.ndarray) -> np.ndarray:
-        self.fmu.set_inputs(u)
-        self.fmu.do_step(t, self.dt)
-        return self.fmu.get_outputs()
+        fmu = self.fmu
+        fmu.set_inputs(u)
+        if self.read == "after":
+            fmu.do_step(t, self.dt)
+            return fmu.get_outputs()
+        self._out[:] = fmu.get_outputs()  # the FMU's buffer is overwritten by the next get
+        fmu.do_step(t, self.dt)
+        return self._out
 
     def close(self) -> None:
         self.fmu.close()

@@ -21,7 +21,7 @@ applies only its ``parameter_set`` argument (not the SSD's bindings), passes
 ``time`` accumulated by ``time += step`` and records each row at the time the
 step *started* with the values after it. FMI 2.0 only.
 
-*our master* (:mod:`cosim.ssp_run`, ``ordering = "jacobi"``): the plant component
+*our master* (:mod:`cosim.ssp_run`, ``ordering = "parallel"``): the plant component
 is read at ``t_k`` and then stepped; the other components are set, stepped and
 read (:class:`~cosim.fmu_block.FmuStepBlock`) and read by the others at the next
 point: the container's scheme, the same FMI calls in the same order of data.
@@ -43,7 +43,7 @@ import numpy as np
 from cosim.ssp_format import System
 
 
-def master_table(ssp: Path, ordering: str = "jacobi", stop: float | None = None,
+def master_table(ssp: Path, ordering: str = "parallel", stop: float | None = None,
                  step: float | None = None) -> tuple[dict[str, np.ndarray], System]:
     """Our master's run of ``ssp`` as ``{"component.output": values}`` on the container's grid, and the system."""
     from cosim.ssp_read import read_ssp
@@ -60,7 +60,7 @@ def master_table(ssp: Path, ordering: str = "jacobi", stop: float | None = None,
         table = {"time": result.data[:, 0]}
         for i, name in enumerate(result.names):
             col = result.data[:, 1 + i]
-            if name.split(".", 1)[0] != plant:  # after the step from t_k: the container's row k + 1
+            if ordering == "parallel" and name.split(".", 1)[0] != plant:  # after the step from t_k: row k + 1
                 col = np.concatenate([[np.nan], col[:-1]])
             table[name] = col
         return table, system
@@ -79,8 +79,10 @@ def container_table(ssp: Path, system: System, step: float, stop: float) -> dict
         asm = Assembly("system.ssp", fmu_directory=work, default_step_size=step)
         node = asm.root
         fmu_of = dict(zip([c.name for c in system.components], node.fmu_names_list, strict=True))
-        linked = {c.source for c in system.connections}  # the container names these itself
+        linked = {c.source for c in system.connections}  # the container's own local variables of these names
+        wanted = []
         for comp in system.components:
+            wanted += [f"{comp.name}.{c.name}" for c in comp.connectors if c.kind == "output"]
             for con in comp.connectors:
                 if con.kind == "output" and f"{comp.name}.{con.name}" not in linked:
                     node.add_output(fmu_of[comp.name], con.name, f"{comp.name}.{con.name}")
@@ -89,7 +91,7 @@ def container_table(ssp: Path, system: System, step: float, stop: float) -> dict
         asm.make_fmu()
         container = work / "system.fmu"
         res = simulate_fmu(str(container), fmi_type="CoSimulation", stop_time=stop, step_size=step,
-                           output_interval=step)
+                           output_interval=step, output=wanted)
         return {name: np.asarray(res[name], dtype=float) for name in res.dtype.names}
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -7,14 +7,21 @@ component is a :class:`~cosim.fmu_block.FmuStepBlock` (inputs set, one step,
 the outputs after it). The SSD's connections are the master's connections, the
 bound parameters are the FMUs' start values.
 
-Orderings (``--ordering``, else the SSP's tentacle-cosim annotation, else ``jacobi``)
-------------------------------------------------------------------------------------
-``jacobi``: every component reads what its sources output at ``t_k`` (after
-their step to ``t_k``; at ``t_0`` their outputs after initialization), then all
-step: the scheme of fmu-manipulation-toolbox's container (its default "parallel"
-mode) and, except for the start values, of fmpy's ``simulate_ssp``.
-``gauss-seidel``: the components after the plant step in dependency order,
-each reading the outputs its sources have just produced for ``[t_k, t_k + h]``.
+Orderings (``--ordering``, else the SSP's tentacle-cosim annotation, else ``parallel``)
+--------------------------------------------------------------------------------------
+``gauss-seidel`` and ``jacobi``: the master's orderings, the non-plant
+components read like Python blocks (:class:`FmuStepBlock` ``read="before"``:
+inputs set at ``t_k``, outputs read, then the step). With our block FMUs these
+are the runs of the Python blocks with the same ordering.
+``parallel``: the FMI importers' scheme (fmu-manipulation-toolbox's container in
+its default "parallel" mode; fmpy's ``simulate_ssp`` but for its zero start
+values): every component reads what its sources output after their last step
+(at ``t_0``: after initialization), then all step; the outputs are read after
+the step (``read="after"``). The master runs it as ``jacobi`` with those
+components: for a direct-feedthrough block this is one step of delay more
+than ``jacobi``, with its state one step further. In the recorded table a
+non-plant component's row ``k`` then holds its outputs after the step from
+``t_k``.
 
 An SSP we exported carries the scenario as run (``resources/tentacle-cosim/``):
 the run is then summarised as ``tentacle-cosim run SCENARIO`` does (metrics in
@@ -34,12 +41,14 @@ from typing import Any
 import numpy as np
 
 from cosim.fmu_block import FmuBlock, FmuStepBlock
-from cosim.master import ORDERINGS, Master, RunResult
+from cosim.master import Master, RunResult
 from cosim.ssp_format import SspError, System
 
 PLANT = "plant"
 SCENARIO_MEMBER = "resources/tentacle-cosim/scenario.toml"
 META_MEMBER = "resources/tentacle-cosim/meta.json"
+#: Orderings of an SSP run: the master's two, and the importers' parallel scheme.
+SSP_ORDERINGS = ("gauss-seidel", "jacobi", "parallel")
 
 
 @dataclass
@@ -50,6 +59,7 @@ class SspAssembly:
     steppers: list[FmuStepBlock]
     start: float
     stop: float
+    ordering: str
 
     def close(self) -> None:
         for s in self.steppers:
@@ -78,13 +88,13 @@ def assemble_ssp(system: System, step: float | None = None, stop: float | None =
     exp = system.experiment
     step = step if step is not None else exp.step
     stop = stop if stop is not None else exp.stop
-    ordering = ordering or exp.ordering or "jacobi"
+    ordering = ordering or exp.ordering or "parallel"
     if step is None:
         raise SspError("step: the SSP names no communication step (SSP 1.0 has no field for it); expected --step")
     if stop is None:
         raise SspError("stop: the SSP's DefaultExperiment has no stopTime; expected --stop")
-    if ordering not in ORDERINGS:
-        raise SspError(f"ordering: expected one of {ORDERINGS}, got {ordering!r}")
+    if ordering not in SSP_ORDERINGS:
+        raise SspError(f"ordering: expected one of {SSP_ORDERINGS}, got {ordering!r}")
     _real_only(system)
     connected = {c.target for c in system.connections}
     fmus = {}
@@ -94,9 +104,11 @@ def assemble_ssp(system: System, step: float | None = None, stop: float | None =
         fmus[comp.name] = FmuBlock(comp.fmu, name=comp.name, inputs=inputs, outputs=outputs,
                                    parameters=comp.parameters)
     plant_name = PLANT if PLANT in fmus else system.components[0].name
-    steppers = [FmuStepBlock(f, step, exp.start) for n, f in fmus.items() if n != plant_name]
-    master = Master(fmus[plant_name], {s.name: s for s in steppers}, system.connections, step, ordering)
-    return SspAssembly(master, steppers, exp.start, stop)
+    read = "after" if ordering == "parallel" else "before"
+    steppers = [FmuStepBlock(f, step, exp.start, read) for n, f in fmus.items() if n != plant_name]
+    master = Master(fmus[plant_name], {s.name: s for s in steppers}, system.connections, step,
+                    "jacobi" if ordering == "parallel" else ordering)
+    return SspAssembly(master, steppers, exp.start, stop, ordering)
 
 
 def run_ssp_assembly(asm: SspAssembly, check: Any = None, progress: Any = None) -> RunResult:
@@ -161,12 +173,12 @@ def run_ssp_file(path: str | Path, out: str | Path, step: float | None = None, s
             progress = Progress(f"{Path(path).name} run", show_progress)
             result = run_ssp_assembly(asm, check, progress)
             progress.done(result.message)
-            extra = {"ssp": str(path), "ordering": asm.master.ordering, "step_s": asm.master.step,
+            extra = {"ssp": str(path), "ordering": asm.ordering, "step_s": asm.master.step,
                      "components": [c.name for c in system.components], "plant_component": asm.master.plant.name,
                      "interrupted": stop_request.signame is not None}
             if embedded is not None:
                 scn, meta = embedded
-                meta = {**meta, "ordering": asm.master.ordering, "step_s": asm.master.step}
+                meta = {**meta, "ordering": asm.ordering, "step_s": asm.master.step}
                 summary = save_run(work, result, meta, scn, metric_spec(meta, scn), extra=extra)
             else:
                 write_results_csv(work, result.names, result.units, result.data)
