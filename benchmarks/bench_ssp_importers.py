@@ -80,8 +80,9 @@ def main() -> None:
         a, c = aligned(ours, cont, names)
         rows = ~np.isnan(a).any(axis=1)
         scale = 1 + np.nanmax(np.abs(c), axis=0)
+        diff = np.abs(a[rows] - c[rows])
         print(f"master(parallel) vs container: {len(names)} signals x {rows.sum()} rows, max |diff| / (1 + max|y|) "
-              f"= {np.max(np.abs(a[rows] - c[rows]) / scale):.3g}, max |diff| = {np.max(np.abs(a[rows] - c[rows])):.3g}")
+              f"= {np.max(diff / scale):.3g}, max |diff| = {np.max(diff):.3g}")
         f, c2 = aligned(fm, cont, names)
         d = np.abs(f - c2)
         worst = np.unravel_index(np.argmax(d), d.shape)
@@ -92,6 +93,10 @@ def main() -> None:
                 print(f"  at t = {t_check:g} s: max |diff| = {d[k].max():.3g}, "
                       f"|diff| object.x, z = {d[k, names.index('plant.object.x')]:.3g}, "
                       f"{d[k, names.index('plant.object.z')]:.3g} m")
+        dpos = np.hypot(f[:, names.index("plant.object.x")] - c2[:, names.index("plant.object.x")],
+                        f[:, names.index("plant.object.z")] - c2[:, names.index("plant.object.z")])
+        print(f"fmpy vs container, object position: RMS difference {np.sqrt(np.mean(dpos ** 2)):.3g} m, "
+              f"max {dpos.max():.3g} m over {args.stop:g} s")
         print(f"tracking RMS over {args.stop:g} s: python gs {tracking_rms(py):.4g} m, master gs "
               f"{tracking_rms(gs):.4g} m, master parallel {tracking_rms(ours):.4g} m, container "
               f"{tracking_rms(cont):.4g} m, fmpy {tracking_rms(fm):.4g} m")
@@ -102,6 +107,9 @@ def main() -> None:
             fm_cycle = fmpy_table(ssp, system, step, period)
             cont_cycle = container_table(ssp, system, step, period)
             inside = fm_cycle["time"] < period - 1e-9
+            fc, cc = aligned(fm_cycle, cont_cycle, ["plant.object.x", "plant.object.z"])
+            dc = np.hypot(*(fc - cc).T)
+            print(f"fmpy vs container over cycle 1: object position RMS difference {np.sqrt(np.mean(dc ** 2)):.3g} m")
             print(f"cycle-1 RMS tracking error ({period:.4f} s): fmpy {tracking_rms(fm_cycle, inside):.4g} m, "
                   f"container {tracking_rms(cont_cycle, cont_cycle['time'] < period - 1e-9):.4g} m")
 

@@ -399,16 +399,33 @@ class FmuStepBlock:
         self.fmu, self.dt, self.start_time, self.read = fmu, float(dt), float(start_time), read
         self.name, self.inputs, self.outputs, self.units = fmu.name, fmu.inputs, fmu.outputs, fmu.units
         self._out = np.zeros(len(self.outputs))
+        self._primed: np.ndarray | None = None
 
     @property
     def input_buffer(self) -> np.ndarray:
         return self.fmu.input_buffer
 
+    def prime(self, u: np.ndarray) -> np.ndarray:
+        """Initialize now with the inputs ``u`` set, and keep the outputs as :meth:`initial_outputs`.
+
+        The next :meth:`reset` (the master's, at the start of its run) then keeps this instance.
+        """
+        self.reset()
+        self.fmu.set_inputs(u)
+        self._primed = self.fmu.get_outputs().copy()
+        return self._primed
+
     def reset(self) -> None:
+        if self._primed is not None and self.fmu._component is not None:
+            self._initial, self._primed = self._primed, None
+            return
+        self._initial = self._primed = None
         self.fmu.close()
         self.fmu.initialize(self.start_time)
 
     def initial_outputs(self) -> np.ndarray:
+        if getattr(self, "_initial", None) is not None:
+            return self._initial.copy()
         return self.fmu.get_outputs().copy()
 
     def step(self, t: float, u: np.ndarray) -> np.ndarray:

@@ -111,9 +111,34 @@ def assemble_ssp(system: System, step: float | None = None, stop: float | None =
     return SspAssembly(master, steppers, exp.start, stop, ordering)
 
 
+def _initialization_pass(asm: SspAssembly) -> None:
+    """The container's start (``parallel``): each component initialized with its inputs set from its sources.
+
+    The plant first (its outputs after initialization), then the other components in
+    dependency order, each with its inputs set from the initial outputs of its sources
+    (0 for a source later in the order) before its outputs are read: what
+    fmu-manipulation-toolbox's container does when it leaves initialization (measured: with it,
+    the master's run equals the container's bit for bit from the first step on).
+    """
+    m = asm.master
+    sources = {c.target: c.source for c in m.connections}
+    plant = m.plant
+    plant.initialize(asm.start)
+    try:
+        values = {f"{plant.name}.{n}": v for n, v in zip(plant.outputs, plant.get_outputs(), strict=True)}
+    finally:
+        plant.close()
+    for name in m._order:
+        block = m.blocks[name]
+        u = np.array([values.get(sources[f"{name}.{i}"], 0.0) for i in block.inputs])
+        values.update({f"{name}.{o}": v for o, v in zip(block.outputs, block.prime(u), strict=True)})
+
+
 def run_ssp_assembly(asm: SspAssembly, check: Any = None, progress: Any = None) -> RunResult:
     """Run ``asm`` from its start to its stop time; every FMU is freed afterwards."""
     try:
+        if asm.ordering == "parallel":
+            _initialization_pass(asm)
         return asm.master.run(asm.stop, start_time=asm.start, progress=progress, check=check)
     finally:
         asm.close()

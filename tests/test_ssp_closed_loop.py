@@ -1,0 +1,112 @@
+"""The paper scenario's closed loop exported as an SSP (plant + block FMUs) and run back by three importers.
+
+Figures (benchmarks/bench_ssp_importers.py prints them): over 2 s, the Python blocks (gauss-seidel) and our
+master running the .ssp with ``--ordering gauss-seidel`` agree bit for bit; our master with ``parallel`` (the
+importers' scheme, with the container's initialization pass) equals fmu-manipulation-toolbox's container bit for
+bit from the first step on (row 0 differs in the plant's contact forces only, which the container reads again
+after setting the plant's torques); fmpy's ``simulate_ssp`` (all connections start at 0: the controller's first
+output is computed from zero angles) differs by 14.7 N in the contact forces after the first step, and its object
+position stays within 0.51 mm of the container's (RMS 0.26 mm over 2 s, 0.13 mm over cycle 1).
+"""
+
+from __future__ import annotations
+
+import logging
+import zipfile
+
+import numpy as np
+import pytest
+
+from cosim.run import assemble, block_configs
+from cosim.scenario import load
+from cosim.ssp_format import validate_archive
+
+pytest.importorskip("fmu_plant.block_fmu")
+STOP = 2.0
+
+
+@pytest.fixture(scope="module")
+def paper_ssp(tmp_path_factory):
+    from cosim.ssp_export import export_ssp
+
+    return export_ssp(load("paper"), tmp_path_factory.mktemp("paper") / "paper.ssp", fmi="2")
+
+
+@pytest.mark.slow
+def test_export_holds_the_masters_wiring_and_validates(paper_ssp, tmp_path):
+    from cosim.ssp_read import read_ssp
+
+    validate_archive(paper_ssp)
+    scn = load("paper")
+    asm = assemble(scn, configs=block_configs(scn))
+    system = read_ssp(paper_ssp, tmp_path)
+    assert [c.name for c in system.components] == ["plant", *asm.master.blocks]
+    assert [(c.source, c.target) for c in system.connections] == [(c.source, c.target)
+                                                                   for c in asm.master.connections]
+    assert system.component("plant").parameters == asm.master.plant.parameters
+    assert system.experiment.stop == pytest.approx(scn.data["simulation"]["stop"])
+    assert system.experiment.step == scn.data["simulation"]["step"]
+    with zipfile.ZipFile(paper_ssp) as zf:
+        assert "resources/tentacle-cosim/scenario.toml" in zf.namelist()
+
+
+@pytest.mark.slow
+def test_ssp_gauss_seidel_equals_the_python_blocks(paper_ssp):
+    from cosim.ssp_compare import aligned, master_table
+
+    scn = load("paper")
+    res = assemble(scn, configs=block_configs(scn)).master.run(STOP)
+    py = {"time": res.data[:, 0], **{n: res.data[:, 1 + i] for i, n in enumerate(res.names)}}
+    ours, _ = master_table(paper_ssp, "gauss-seidel", stop=STOP)
+    names = [n for n in py if n != "time"]
+    assert set(names) <= set(ours)
+    a, b = aligned(py, ours, names)
+    assert len(a) == int(round(STOP / scn.data["simulation"]["step"])) + 1
+    assert np.max(np.abs(a - b) / (1 + np.abs(a).max(axis=0))) <= 1e-12
+
+
+@pytest.mark.slow
+def test_importers_master_parallel_equals_the_container_fmpy_tracks(paper_ssp):
+    pytest.importorskip("fmu_manipulation_toolbox.assembly")
+    from cosim.ssp_compare import aligned, container_table, fmpy_table, master_table
+
+    logging.getLogger("fmu_manipulation_toolbox").setLevel(logging.CRITICAL)
+    ours, system = master_table(paper_ssp, "parallel", stop=STOP)
+    step = system.experiment.step
+    cont = container_table(paper_ssp, system, step, STOP)
+    names = [n for n in cont if n != "time"]
+    a, c = aligned(ours, cont, names)
+    scale = 1 + np.abs(c).max(axis=0)
+    assert np.max(np.abs(a[1:] - c[1:]) / scale) <= 1e-9
+    forces = {f"plant.arm{j}.F.{x}" for j in (1, 2) for x in "xz"}
+    row0 = [i for i, n in enumerate(names) if n not in forces and n.startswith("plant.")]
+    assert np.max(np.abs(a[0, row0] - c[0, row0])) <= 1e-9
+    f, c2 = aligned(fmpy_table(paper_ssp, system, step, STOP), cont, names)
+    ix, iz = names.index("plant.object.x"), names.index("plant.object.z")
+    dpos = np.hypot(f[:, ix] - c2[:, ix], f[:, iz] - c2[:, iz])
+    assert np.sqrt(np.mean(dpos ** 2)) <= 1e-3
+    assert np.max(np.abs(f[0] - c2[0])) > 1.0  # the zero start values: visible after the first step
+
+
+@pytest.mark.slow
+def test_cli_export_and_run_back(paper_ssp, tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out_ssp = tmp_path / "p.ssp"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "export-ssp", "paper", "-o", str(out_ssp)],
+                          capture_output=True, text=True, env=env, cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    validate_archive(out_ssp)
+    run = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(out_ssp), "--stop", "0.5", "-q",
+                          "--no-figures", "--out", str(tmp_path / "r")], capture_output=True, text=True, env=env,
+                         cwd=root)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["ordering"] == "gauss-seidel" and summary["completed"]
+    assert summary["max_constraint_drift_m"] < 1e-9 and "meta" in summary
