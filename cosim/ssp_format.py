@@ -23,12 +23,14 @@ checked against the SSP 1.0 schemas that fmpy ships before the rename.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from lxml import etree
 
@@ -75,6 +77,12 @@ class Component:
     source: str
     connectors: list[Connector] = field(default_factory=list)
     parameters: dict[str, float | int | bool] = field(default_factory=dict)
+    description: Any = field(default=None, repr=False, compare=False)  # the FMU's model description (reader)
+
+    @functools.cached_property
+    def variables(self) -> dict[str, Any]:
+        """The FMU's variables by name (from :attr:`description`)."""
+        return {v.name: v for v in self.description.modelVariables} if self.description is not None else {}
 
 
 @dataclass(frozen=True)

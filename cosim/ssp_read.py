@@ -166,9 +166,7 @@ class _Reader:
             raise SspError(f"{what}: source {source!r}: {exc}") from None
         if md.coSimulation is None:
             raise SspError(f"{what}: source {source!r}: expected a Co-Simulation FMU")
-        comp = Component(name, target, source)
-        comp.description = md  # type: ignore[attr-defined]
-        comp.variables = {v.name: v for v in md.modelVariables}  # type: ignore[attr-defined]
+        comp = Component(name, target, source, description=md)
         for c in el.findall("ssd:Connectors/ssd:Connector", _NS):
             comp.connectors.append(self._connector(comp, c))
         for pname, value in self._bindings(el, system=False).items():
@@ -195,12 +193,12 @@ class _Reader:
     def _check_parameter(self, comp: Component, name: str, what: str) -> None:
         var = comp.variables.get(name)
         where = f"{self.where}: component {comp.name!r}: {what}"
-        settable = [n for n, v in comp.variables.items() if v.causality in ("parameter", "input")]
+        settable = [n for n, v in comp.variables.items() if v.causality == "parameter"]
         if var is None:
             raise SspError(f"{where}: expected a parameter of {comp.source}, got an unknown name"
                            f"{_near(name, settable)}")
-        if var.causality not in ("parameter", "input") or var.variability == "constant":
-            raise SspError(f"{where}: expected a parameter or input (a start value that may be set), got a "
+        if var.causality != "parameter" or var.variability == "constant":
+            raise SspError(f"{where}: expected a parameter (a start value the master may set), got a "
                            f"{var.variability} {var.causality} variable")
         if var.type not in VALUE_TYPES:
             raise SspError(f"{where}: expected a Real, Integer or Boolean parameter, got {var.type}")

@@ -264,3 +264,56 @@ def test_cli_runs_an_ssp(twin_ssp, tmp_path):
                           str(tmp_path / "bad")], capture_output=True, text=True, cwd=ROOT,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert bad.returncode == 2 and "--set: only for a scenario" in bad.stderr
+
+
+FOREIGN_SSD = """<?xml version="1.0" encoding="UTF-8"?>
+<SystemStructureDescription xmlns="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:v="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="Other">
+  <System name="Root">
+    <Elements>
+      <Component name="a" source="./models/../models/p.fmu">
+        <Connectors>
+          <Connector name="object.dx" kind="output"/>
+          <Connector name="arm2.T[1]" kind="input"/>
+        </Connectors>
+        <ParameterBindings>
+          <ParameterBinding prefix="object.">
+            <ParameterValues><v:ParameterSet version="1.0" name="a"><v:Parameters>
+              <v:Parameter name="m"><v:Real value="1.3"/></v:Parameter>
+            </v:Parameters></v:ParameterSet></ParameterValues>
+          </ParameterBinding>
+        </ParameterBindings>
+      </Component>
+      <Component name="b" source="models/p.fmu">
+        <Connectors>
+          <Connector name="arm1.T[1]" kind="input"/>
+          <Connector name="object.dz" kind="output"/>
+        </Connectors>
+      </Component>
+    </Elements>
+    <Connections>
+      <Connection startElement="a" startConnector="object.dx" endElement="b" endConnector="arm1.T[1]"/>
+      <Connection startElement="b" startConnector="object.dz" endElement="a" endConnector="arm2.T[1]"/>
+    </Connections>
+  </System>
+  <DefaultExperiment startTime="0.0" stopTime="0.1"/>
+</SystemStructureDescription>
+"""
+
+
+def test_another_tools_ssp_runs(plant_fmu, tmp_path):
+    """Default namespace, untyped connectors, one FMU shared by two components, an inline binding with a prefix,
+    no step in the SSP: read, refused without a step, run with one."""
+    ssp = tmp_path / "other.ssp"
+    with zipfile.ZipFile(ssp, "w") as zf:
+        zf.writestr("SystemStructure.ssd", FOREIGN_SSD)
+        zf.write(plant_fmu(), "models/p.fmu")
+    (tmp_path / "x").mkdir()
+    system = read_ssp(ssp, tmp_path / "x")
+    assert system.component("a").parameters == {"object.m": 1.3}
+    assert system.experiment == Experiment(0.0, 0.1, None, None)
+    with pytest.raises(SspError, match="the SSP names no communication step.*expected --step"):
+        assemble_ssp(system)
+    result = run_ssp_assembly(assemble_ssp(system, step=1e-3))
+    assert result.completed and result.steps == 100
+    assert result.names[0] == "a.object.dx" and "b.object.dz" in result.names

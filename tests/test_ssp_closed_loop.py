@@ -103,10 +103,27 @@ def test_cli_export_and_run_back(paper_ssp, tmp_path):
                           capture_output=True, text=True, env=env, cwd=root)
     assert proc.returncode == 0, proc.stderr
     validate_archive(out_ssp)
-    run = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(out_ssp), "--stop", "0.5", "-q",
-                          "--no-figures", "--out", str(tmp_path / "r")], capture_output=True, text=True, env=env,
-                         cwd=root)
+    run = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(out_ssp), "--stop", "0.3", "-q",
+                          "--out", str(tmp_path / "r")], capture_output=True, text=True, env=env, cwd=root)
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
-    assert summary["ordering"] == "gauss-seidel" and summary["completed"]
-    assert summary["max_constraint_drift_m"] < 1e-9 and "meta" in summary
+    assert summary["ordering"] == "gauss-seidel" and summary["completed"] and summary["steps"] == 300
+    assert summary["max_constraint_drift_m"] < 1e-9 and summary["meta"]["controller"] == "dsmc"
+    assert summary["figures"] and any((tmp_path / "r" / "figures").glob("*.png"))
+
+
+@pytest.mark.slow
+def test_fmi3_export_runs_back_like_the_python_blocks(tmp_path):
+    """``--fmi 3``: FMI 3.0 plant and block FMUs; our master runs them (fmpy's simulate_ssp runs FMI 2 only)."""
+    from cosim.ssp_compare import aligned, master_table
+    from cosim.ssp_export import export_ssp
+
+    scn = load("paper")
+    ssp = export_ssp(scn, tmp_path / "paper3.ssp", fmi="3")
+    ours, system = master_table(ssp, "gauss-seidel", stop=0.5)
+    assert {c.description.fmiVersion for c in system.components} == {"3.0"}  # read by read_ssp
+    res = assemble(scn, configs=block_configs(scn)).master.run(0.5)
+    py = {"time": res.data[:, 0], **{n: res.data[:, 1 + i] for i, n in enumerate(res.names)}}
+    names = [n for n in py if n != "time"]
+    a, b = aligned(py, ours, names)
+    assert np.max(np.abs(a - b) / (1 + np.abs(a).max(axis=0))) <= 1e-12
