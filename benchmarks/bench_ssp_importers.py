@@ -78,10 +78,9 @@ def main() -> None:
         t_fmpy = time.perf_counter() - t0
         names = [n for n in cont if n != "time"]
         a, c = aligned(ours, cont, names)
-        rows = ~np.isnan(a).any(axis=1)
-        scale = 1 + np.nanmax(np.abs(c), axis=0)
-        diff = np.abs(a[rows] - c[rows])
-        print(f"master(parallel) vs container: {len(names)} signals x {rows.sum()} rows, max |diff| / (1 + max|y|) "
+        scale = 1 + np.abs(c).max(axis=0)
+        diff = np.abs(a - c)
+        print(f"master(parallel) vs container: {len(names)} signals x {len(a)} rows, max |diff| / (1 + max|y|) "
               f"= {np.max(diff / scale):.3g}, max |diff| = {np.max(diff):.3g}")
         f, c2 = aligned(fm, cont, names)
         d = np.abs(f - c2)
@@ -110,8 +109,10 @@ def main() -> None:
             fc, cc = aligned(fm_cycle, cont_cycle, ["plant.object.x", "plant.object.z"])
             dc = np.hypot(*(fc - cc).T)
             print(f"fmpy vs container over cycle 1: object position RMS difference {np.sqrt(np.mean(dc ** 2)):.3g} m")
+            py_cycle = python_table(scn, period)
             print(f"cycle-1 RMS tracking error ({period:.4f} s): fmpy {tracking_rms(fm_cycle, inside):.4g} m, "
-                  f"container {tracking_rms(cont_cycle, cont_cycle['time'] < period - 1e-9):.4g} m")
+                  f"container {tracking_rms(cont_cycle, cont_cycle['time'] < period - 1e-9):.4g} m, "
+                  f"Python blocks (gauss-seidel) {tracking_rms(py_cycle, py_cycle['time'] < period - 1e-9):.4g} m")
 
 
 if __name__ == "__main__":

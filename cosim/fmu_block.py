@@ -423,6 +423,11 @@ class FmuStepBlock:
         self.fmu.close()
         self.fmu.initialize(self.start_time)
 
+    @property
+    def start_outputs(self) -> np.ndarray | None:
+        """The outputs the last run started from (:meth:`prime`'s), or None when it was not primed."""
+        return getattr(self, "_initial", None)
+
     def initial_outputs(self) -> np.ndarray:
         if getattr(self, "_initial", None) is not None:
             return self._initial.copy()

@@ -26,7 +26,8 @@ is read at ``t_k`` and then stepped; the other components are set, stepped and
 read (:class:`~cosim.fmu_block.FmuStepBlock`) and read by the others at the next
 point: the container's scheme, the same FMI calls in the same order of data.
 Its table records a non-plant component's outputs after its step from ``t_k`` in
-row ``k``, so these columns are one row ahead of the container's.
+row ``k``, so these columns are one row ahead of the container's: :func:`master_table`
+moves them down a row, row 0 holding the outputs the run started from.
 
 :func:`aligned` puts the three on the container's grid: row ``k`` = outputs at
 ``t_k`` (a sampled block's output for ``[t_{k-1}, t_k]``).
@@ -56,12 +57,14 @@ def master_table(ssp: Path, ordering: str = "parallel", stop: float | None = Non
         result = run_ssp_assembly(asm)
         if not result.completed:
             raise RuntimeError(f"master run of {ssp}: {result.message}")
-        plant = asm.master.plant.name
+        starts = {s.name: s.start_outputs for s in asm.steppers}
         table = {"time": result.data[:, 0]}
         for i, name in enumerate(result.names):
             col = result.data[:, 1 + i]
-            if ordering == "parallel" and name.split(".", 1)[0] != plant:  # after the step from t_k: row k + 1
-                col = np.concatenate([[np.nan], col[:-1]])
+            element, signal = name.split(".", 1)
+            if ordering == "parallel" and element in starts:  # after the step from t_k: row k + 1
+                block = asm.master.blocks[element]
+                col = np.concatenate([[starts[element][block.outputs.index(signal)]], col[:-1]])
             table[name] = col
         return table, system
     finally:

@@ -97,13 +97,13 @@ def assemble_ssp(system: System, step: float | None = None, stop: float | None =
         raise SspError(f"ordering: expected one of {SSP_ORDERINGS}, got {ordering!r}")
     _real_only(system)
     connected = {c.target for c in system.connections}
+    plant_name = PLANT if any(c.name == PLANT for c in system.components) else system.components[0].name
     fmus = {}
     for comp in system.components:
         inputs = [c.name for c in comp.connectors if c.kind == "input" and f"{comp.name}.{c.name}" in connected]
         outputs = [c.name for c in comp.connectors if c.kind == "output" and c.type == "Real"]
-        fmus[comp.name] = FmuBlock(comp.fmu, name=comp.name, inputs=inputs, outputs=outputs,
-                                   parameters=comp.parameters)
-    plant_name = PLANT if PLANT in fmus else system.components[0].name
+        cls = _PrimedPlant if comp.name == plant_name and ordering == "parallel" else FmuBlock
+        fmus[comp.name] = cls(comp.fmu, name=comp.name, inputs=inputs, outputs=outputs, parameters=comp.parameters)
     read = "after" if ordering == "parallel" else "before"
     steppers = [FmuStepBlock(f, step, exp.start, read) for n, f in fmus.items() if n != plant_name]
     master = Master(fmus[plant_name], {s.name: s for s in steppers}, system.connections, step,
@@ -111,18 +111,31 @@ def assemble_ssp(system: System, step: float | None = None, stop: float | None =
     return SspAssembly(master, steppers, exp.start, stop, ordering)
 
 
+class _PrimedPlant(FmuBlock):
+    """The plant FMU with its inputs set right after initialization (the container's start, ``parallel``)."""
+
+    start_inputs: np.ndarray | None = None
+
+    def initialize(self, start_time: float = 0.0) -> None:
+        super().initialize(start_time)
+        if self.start_inputs is not None:
+            self.set_inputs(self.start_inputs)
+
+
 def _initialization_pass(asm: SspAssembly) -> None:
     """The container's start (``parallel``): each component initialized with its inputs set from its sources.
 
     The plant first (its outputs after initialization), then the other components in
     dependency order, each with its inputs set from the initial outputs of its sources
-    (0 for a source later in the order) before its outputs are read: what
-    fmu-manipulation-toolbox's container does when it leaves initialization (measured: with it,
-    the master's run equals the container's bit for bit from the first step on).
+    (0 for a source later in the order) before its outputs are read, and the plant's
+    inputs set from theirs before the master reads its outputs at the start: what
+    fmu-manipulation-toolbox's container does when it leaves initialization (measured: the
+    master's run then equals the container's bit for bit, the start included).
     """
     m = asm.master
     sources = {c.target: c.source for c in m.connections}
     plant = m.plant
+    plant.start_inputs = None
     plant.initialize(asm.start)
     try:
         values = {f"{plant.name}.{n}": v for n, v in zip(plant.outputs, plant.get_outputs(), strict=True)}
@@ -132,6 +145,7 @@ def _initialization_pass(asm: SspAssembly) -> None:
         block = m.blocks[name]
         u = np.array([values.get(sources[f"{name}.{i}"], 0.0) for i in block.inputs])
         values.update({f"{name}.{o}": v for o, v in zip(block.outputs, block.prime(u), strict=True)})
+    plant.start_inputs = np.array([values.get(sources[f"{plant.name}.{i}"], 0.0) for i in plant.inputs])
 
 
 def run_ssp_assembly(asm: SspAssembly, check: Any = None, progress: Any = None) -> RunResult:

@@ -241,10 +241,9 @@ def test_master_parallel_matches_the_container_and_fmpy_tracks_it(twin_ssp):
     names = [n for n in container if n != "time"]
     assert len(names) == 2 * 44
     ours, theirs = aligned(master, container, names)
-    rows = ~np.isnan(ours).any(axis=1)
-    assert rows.sum() == int(round(STOP / STEP))  # row 0 of the twin has no master counterpart (see aligned)
+    assert len(ours) == int(round(STOP / STEP)) + 1
     scale = 1 + np.abs(theirs).max(axis=0)
-    assert np.max(np.abs(ours[rows] - theirs[rows]) / scale) <= 1e-9
+    assert np.max(np.abs(ours - theirs) / scale) <= 1e-9
     f, c = aligned(fmpy_res, container, names)
     assert np.max(np.abs(f - c) / scale) <= 1e-9
 

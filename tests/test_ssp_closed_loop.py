@@ -3,8 +3,7 @@
 Figures (benchmarks/bench_ssp_importers.py prints them): over 2 s, the Python blocks (gauss-seidel) and our
 master running the .ssp with ``--ordering gauss-seidel`` agree bit for bit; our master with ``parallel`` (the
 importers' scheme, with the container's initialization pass) equals fmu-manipulation-toolbox's container bit for
-bit from the first step on (row 0 differs in the plant's contact forces only, which the container reads again
-after setting the plant's torques); fmpy's ``simulate_ssp`` (all connections start at 0: the controller's first
+bit; fmpy's ``simulate_ssp`` (all connections start at 0: the controller's first
 output is computed from zero angles) differs by 14.7 N in the contact forces after the first step, and its object
 position stays within 0.51 mm of the container's (RMS 0.26 mm over 2 s, 0.13 mm over cycle 1).
 """
@@ -77,10 +76,8 @@ def test_importers_master_parallel_equals_the_container_fmpy_tracks(paper_ssp):
     names = [n for n in cont if n != "time"]
     a, c = aligned(ours, cont, names)
     scale = 1 + np.abs(c).max(axis=0)
-    assert np.max(np.abs(a[1:] - c[1:]) / scale) <= 1e-9
-    forces = {f"plant.arm{j}.F.{x}" for j in (1, 2) for x in "xz"}
-    row0 = [i for i, n in enumerate(names) if n not in forces and n.startswith("plant.")]
-    assert np.max(np.abs(a[0, row0] - c[0, row0])) <= 1e-9
+    assert len(a) == int(round(STOP / step)) + 1
+    assert np.max(np.abs(a - c) / scale) <= 1e-9
     f, c2 = aligned(fmpy_table(paper_ssp, system, step, STOP), cont, names)
     ix, iz = names.index("plant.object.x"), names.index("plant.object.z")
     dpos = np.hypot(f[:, ix] - c2[:, ix], f[:, iz] - c2[:, iz])
