@@ -34,6 +34,7 @@ void core_reset(Core *c, const char *name, CoreLogger logger, void *env, int log
     c->s.size = (unsigned int)sizeof(CoreState);
     c->s.phase = PHASE_INSTANTIATED;
     memcpy(c->s.p, MODEL_PARAM_START, sizeof c->s.p);
+    memcpy(c->s.u, MODEL_INPUT_START, sizeof c->s.u);
     c->logger = logger;
     c->logger_env = env;
     c->logging_on = logging_on;
@@ -280,7 +281,9 @@ CoreStatus core_check_step(Core *c, double t, double h, const char *function) {
         core_log(c, CORE_ERROR, "logStatusError", "%s: inputs are not finite", function);
         return CORE_ERROR;
     }
-    return CORE_OK;
+    /* The first block step is evaluated here (and cached for core_do_step): a block that refuses the
+     * current point (its status check) refuses the doStep, which then changes nothing. */
+    return evaluate(c, function);
 }
 
 CoreStatus core_do_step(Core *c, double t, double h) {
