@@ -2,10 +2,10 @@
 
 Usage::
 
-    TENTACLE_COSIM_CACHE=/tmp/cache python benchmarks/bench_ssp_importers.py [--stop 2] [--cycle]
+    TENTACLE_COSIM_CACHE=/tmp/cache python benchmarks/bench_ssp_importers.py [--scenario paper] [--stop 2] [--cycle]
 
-Exports the built-in ``paper`` scenario as an SSP (FMI 2.0: fmpy's ``simulate_ssp`` runs FMI 2 only), then
-prints, for a run of ``--stop`` seconds:
+Exports the scenario (default: the built-in ``paper``) as an SSP (FMI 2.0: fmpy's ``simulate_ssp`` runs FMI 2
+only), then prints, for a run of ``--stop`` seconds:
 
 * the Python blocks (``tentacle-cosim run`` wiring, gauss-seidel) against our master running the .ssp
   with ``--ordering gauss-seidel`` (block FMUs read like Python blocks): largest difference;
@@ -51,14 +51,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stop", type=float, default=2.0, help="simulated time (s), default 2")
     parser.add_argument("--cycle", action="store_true", help="also fmpy over the whole first cycle")
+    parser.add_argument("--scenario", default="paper", help="a built-in scenario or a TOML file (default paper)")
     args = parser.parse_args()
     logging.getLogger("fmu_manipulation_toolbox").setLevel(logging.CRITICAL)
-    scn = load("paper")
+    scn = load(args.scenario)
     step = float(scn.data["simulation"]["step"])
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        ssp = export_ssp(scn, Path(tmp) / "paper.ssp", fmi="2")
-        print(f"export-ssp paper: {ssp.stat().st_size / 1e3:.0f} kB in {time.perf_counter() - t0:.1f} s")
+        ssp = export_ssp(scn, Path(tmp) / "system.ssp", fmi="2")
+        print(f"export-ssp {args.scenario}: {ssp.stat().st_size / 1e3:.0f} kB in {time.perf_counter() - t0:.1f} s")
 
         py = python_table(scn, args.stop)
         gs, system = master_table(ssp, "gauss-seidel", stop=args.stop)
@@ -73,15 +74,23 @@ def main() -> None:
         t0 = time.perf_counter()
         cont = container_table(ssp, system, step, args.stop)
         t_cont = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        fm = fmpy_table(ssp, system, step, args.stop)
-        t_fmpy = time.perf_counter() - t0
         names = [n for n in cont if n != "time"]
         a, c = aligned(ours, cont, names)
         scale = 1 + np.abs(c).max(axis=0)
         diff = np.abs(a - c)
         print(f"master(parallel) vs container: {len(names)} signals x {len(a)} rows, max |diff| / (1 + max|y|) "
               f"= {np.max(diff / scale):.3g}, max |diff| = {np.max(diff):.3g}")
+        print(f"tracking RMS over {args.stop:g} s: python gs {tracking_rms(py):.4g} m, master gs "
+              f"{tracking_rms(gs):.4g} m, master parallel {tracking_rms(ours):.4g} m, container "
+              f"{tracking_rms(cont):.4g} m")
+        print(f"wall time for {args.stop:g} s: master {t_ours:.2f} s, container (build + fmpy) {t_cont:.2f} s")
+        t0 = time.perf_counter()
+        try:
+            fm = fmpy_table(ssp, system, step, args.stop)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException and bare Exceptions
+            print(f"fmpy simulate_ssp failed: {type(exc).__name__}: {exc}")
+            return
+        print(f"fmpy simulate_ssp: {time.perf_counter() - t0:.2f} s wall time, tracking RMS {tracking_rms(fm):.4g} m")
         f, c2 = aligned(fm, cont, names)
         d = np.abs(f - c2)
         worst = np.unravel_index(np.argmax(d), d.shape)
@@ -96,11 +105,6 @@ def main() -> None:
                         f[:, names.index("plant.object.z")] - c2[:, names.index("plant.object.z")])
         print(f"fmpy vs container, object position: RMS difference {np.sqrt(np.mean(dpos ** 2)):.3g} m, "
               f"max {dpos.max():.3g} m over {args.stop:g} s")
-        print(f"tracking RMS over {args.stop:g} s: python gs {tracking_rms(py):.4g} m, master gs "
-              f"{tracking_rms(gs):.4g} m, master parallel {tracking_rms(ours):.4g} m, container "
-              f"{tracking_rms(cont):.4g} m, fmpy {tracking_rms(fm):.4g} m")
-        print(f"wall time for {args.stop:g} s: master {t_ours:.2f} s, container (build + fmpy) {t_cont:.2f} s, "
-              f"fmpy simulate_ssp {t_fmpy:.2f} s")
         if args.cycle:
             period = 2 * np.pi / float(scn.data["trajectory"]["omega"])
             fm_cycle = fmpy_table(ssp, system, step, period)

@@ -124,3 +124,32 @@ def test_fmi3_export_runs_back_like_the_python_blocks(tmp_path):
     names = [n for n in py if n != "time"]
     a, b = aligned(py, ours, names)
     assert np.max(np.abs(a - b) / (1 + np.abs(a).max(axis=0))) <= 1e-12
+
+
+@pytest.mark.slow
+def test_estimated_load_loop_gauss_seidel_and_container(tmp_path):
+    """paper-estimated (the load estimator in the loop, an algebraic feed of the force FMU's mass input).
+
+    fmpy's simulate_ssp cannot run this one: its connections start at 0, so the force FMU's first step gets
+    a mass of 0 kg and refuses it (fmi2DoStep returns an error); the container starts from the sources' outputs.
+    """
+    pytest.importorskip("fmu_manipulation_toolbox.assembly")
+    from cosim.ssp_compare import aligned, container_table, master_table
+    from cosim.ssp_export import export_ssp
+
+    logging.getLogger("fmu_manipulation_toolbox").setLevel(logging.CRITICAL)
+    scn = load("paper-estimated")
+    ssp = export_ssp(scn, tmp_path / "est.ssp", fmi="2")
+    stop = 0.5
+    res = assemble(scn, configs=block_configs(scn)).master.run(stop)
+    assert any(n.startswith("load.") for n in res.names)
+    py = {"time": res.data[:, 0], **{n: res.data[:, 1 + i] for i, n in enumerate(res.names)}}
+    gs, system = master_table(ssp, "gauss-seidel", stop=stop)
+    names = [n for n in py if n != "time"]
+    a, b = aligned(py, gs, names)
+    assert np.max(np.abs(a - b) / (1 + np.abs(a).max(axis=0))) <= 1e-12
+    ours, _ = master_table(ssp, "parallel", stop=stop)
+    cont = container_table(ssp, system, system.experiment.step, stop)
+    names = [n for n in cont if n != "time"]
+    a, c = aligned(ours, cont, names)
+    assert np.max(np.abs(a - c) / (1 + np.abs(c).max(axis=0))) <= 1e-9
