@@ -158,6 +158,18 @@ def run_ssp_assembly(asm: SspAssembly, check: Any = None, progress: Any = None) 
         asm.close()
 
 
+def _check_record_size(asm: SspAssembly, n_signals: int) -> None:
+    """Refuse a run whose table would exceed :data:`cosim.run.MAX_RECORD_BYTES` (the same limit as a scenario's)."""
+    from cosim.run import MAX_RECORD_BYTES
+
+    rows = int(round((asm.stop - asm.start) / asm.master.step)) + 1
+    size = rows * (1 + n_signals) * 8
+    if size > MAX_RECORD_BYTES:
+        raise SspError(f"--stop: a run of {asm.stop - asm.start:g} s at step {asm.master.step:g} s records "
+                       f"{size / 2**30:.3g} GiB ({rows} rows x {1 + n_signals} columns); expected at most "
+                       f"{MAX_RECORD_BYTES / 2**30:g} GiB")
+
+
 def _finite_check(names: list[str]) -> Any:
     zeros = np.zeros(1 + len(names))
 
@@ -198,6 +210,7 @@ def run_ssp_file(path: str | Path, out: str | Path, step: float | None = None, s
         embedded = _embedded_scenario(system, workdir)
         asm = assemble_ssp(system, step, stop, ordering)
         names = asm.master.signal_names()
+        _check_record_size(asm, len(names))
         if embedded is not None and {"plant.constraint.residual", "force.force.status"} <= set(names):
             scn, _ = embedded
             diverged = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))

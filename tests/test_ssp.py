@@ -316,3 +316,22 @@ def test_another_tools_ssp_runs(plant_fmu, tmp_path):
     result = run_ssp_assembly(assemble_ssp(system, step=1e-3))
     assert result.completed and result.steps == 100
     assert result.names[0] == "a.object.dx" and "b.object.dz" in result.names
+
+
+def test_export_refuses_what_ssp_cannot_hold(tmp_path):
+    from cosim.scenario import load
+    from cosim.ssp_export import export_ssp
+
+    with pytest.raises(SspError, match=r"simulation.controller_every: expected 1 for an SSP export .*got 2"):
+        export_ssp(load("paper", {"simulation": {"controller_every": 2}}), tmp_path / "x.ssp")
+    with pytest.raises(SspError, match=r"--fmi: expected '2' or '3', got '4'"):
+        export_ssp(load("paper"), tmp_path / "x.ssp", fmi="4")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_ssp_run_refuses_a_record_too_large(twin_ssp, tmp_path):
+    from cosim.ssp_run import run_ssp_file
+
+    with pytest.raises(SspError, match=r"--stop: a run of 1e\+06 s at step 0.001 s records .* GiB"):
+        run_ssp_file(twin_ssp, tmp_path / "out", stop=1e6, show_progress=False)
+    assert not (tmp_path / "out").exists()
