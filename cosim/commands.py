@@ -120,6 +120,15 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_ssp_run_options(r: argparse.ArgumentParser) -> None:
+    """The options of ``run`` that apply to an SSP file only."""
+    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi", "parallel"],
+                   help="SSP only: the master's ordering, or 'parallel', the FMI importers' scheme (outputs read "
+                        "after each FMU's step); default: the SSP's tentacle-cosim annotation, else parallel")
+    r.add_argument("--step", type=_positive("--step"), help="SSP only: communication step (s), default the SSP's")
+    r.add_argument("--stop", type=_positive("--stop"), help="SSP only: stop time (s), default the SSP's stopTime")
+
+
 def _positive(name: str):
     from cosim.cli import positive_float_option
 
@@ -151,11 +160,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--arm-model", choices=["lightweight", "distributed"], help="override plant.arm_model")
     r.add_argument("--no-figures", action="store_true", help="skip the figures and the animation")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi", "parallel"],
-                   help="SSP only: the master's ordering, or 'parallel', the FMI importers' scheme (outputs read "
-                        "after each FMU's step); default: the SSP's tentacle-cosim annotation, else parallel")
-    r.add_argument("--step", type=_positive("--step"), help="SSP only: communication step (s), default the SSP's")
-    r.add_argument("--stop", type=_positive("--stop"), help="SSP only: stop time (s), default the SSP's stopTime")
     r.set_defaults(func=_cmd_run)
 
     e = sub.add_parser(
@@ -171,6 +175,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
     e.add_argument("--force", action="store_true", help="rebuild the block FMUs even if cached")
     e.set_defaults(func=_cmd_export_ssp)
+    _add_ssp_run_options(r)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios", allow_abbrev=False,
                        description="List the built-in scenarios, one line each: the name (for 'run', 'analyze', "
