@@ -231,6 +231,8 @@ def run_ssp_file(path: str | Path, out: str | Path, step: float | None = None, s
             if embedded is not None:
                 scn, meta = embedded
                 meta = {**meta, "ordering": asm.ordering, "step_s": asm.master.step}
+                if "object.m" in asm.master.plant.parameters:  # the SSP's binding, perhaps edited since the export
+                    meta["true_mass_kg"] = float(asm.master.plant.parameters["object.m"])
                 summary = save_run(work, result, meta, scn, metric_spec(meta, scn), extra=extra)
             else:
                 write_results_csv(work, result.names, result.units, result.data)
