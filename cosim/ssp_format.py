@@ -39,7 +39,7 @@ from cosim.master import Connection
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
-TC_NS = "https://github.com/tentacle-cosim/ssp-annotation"
+TC_NS = "urn:tentacle-cosim:ssp-experiment:1"
 ANNOTATION_TYPE = "org.tentacle-cosim.experiment"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 SSD_NAME = "SystemStructure.ssd"
