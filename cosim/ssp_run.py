@@ -12,7 +12,9 @@ Orderings (``--ordering``, else the SSP's tentacle-cosim annotation, else ``para
 ``gauss-seidel`` and ``jacobi``: the master's orderings, the non-plant
 components read like Python blocks (:class:`FmuStepBlock` ``read="before"``:
 inputs set at ``t_k``, outputs read, then the step). With our block FMUs these
-are the runs of the Python blocks with the same ordering.
+are the runs of the Python blocks with the same ordering (bit for bit; with
+``jacobi`` the delayed connections start from the FMUs' outputs after
+initialization, where the Python blocks start from ``initial_outputs()``).
 ``parallel``: the FMI importers' scheme (fmu-manipulation-toolbox's container in
 its default "parallel" mode; fmpy's ``simulate_ssp`` but for its zero start
 values): every component reads what its sources output after their last step

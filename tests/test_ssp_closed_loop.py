@@ -50,13 +50,30 @@ def test_export_holds_the_masters_wiring_and_validates(paper_ssp, tmp_path):
 
 
 @pytest.mark.slow
-def test_ssp_gauss_seidel_equals_the_python_blocks(paper_ssp):
-    from cosim.ssp_compare import aligned, master_table
+@pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
+def test_ssp_run_equals_the_python_blocks(paper_ssp, ordering, tmp_path):
+    """The block FMUs read like Python blocks (set, get, step): the master's orderings give the Python runs.
 
-    scn = load("paper")
-    res = assemble(scn, configs=block_configs(scn)).master.run(STOP)
+    With ``jacobi`` the delayed connections start from the FMUs' outputs after initialization (computed from
+    their inputs' start values), the Python blocks' from ``initial_outputs()`` (zeros): given the FMUs' start
+    outputs, the Python run is the same.
+    """
+    from cosim.ssp_compare import aligned, master_table
+    from cosim.ssp_read import read_ssp
+    from cosim.ssp_run import assemble_ssp
+
+    scn = load("paper", {"simulation": {"ordering": ordering}})
+    master = assemble(scn, configs=block_configs(scn)).master
+    if ordering == "jacobi":
+        asm = assemble_ssp(read_ssp(paper_ssp, tmp_path), ordering="jacobi")
+        for stepper in asm.steppers:
+            stepper.reset()
+            start = stepper.initial_outputs()
+            master.blocks[stepper.name].initial_outputs = lambda start=start: start
+        asm.close()
+    res = master.run(STOP)
     py = {"time": res.data[:, 0], **{n: res.data[:, 1 + i] for i, n in enumerate(res.names)}}
-    ours, _ = master_table(paper_ssp, "gauss-seidel", stop=STOP)
+    ours, _ = master_table(paper_ssp, ordering, stop=STOP)
     names = [n for n in py if n != "time"]
     assert set(names) <= set(ours)
     a, b = aligned(py, ours, names)
