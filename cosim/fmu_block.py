@@ -358,3 +358,90 @@ class FmuBlock:
             self.close()
         except Exception:  # noqa: BLE001 - never raise from a finalizer
             pass
+
+
+class FmuStepBlock:
+    """A Co-Simulation FMU as a master block (beside the plant): ``step`` sets the inputs and does one step.
+
+    ``step(t, u)`` sets ``u`` (the inputs at ``t``) and calls ``doStep(t, dt)``;
+    what it returns depends on ``read``:
+
+    ``"before"``: the outputs read after setting the inputs, before the step:
+        ``y(t)`` with the inputs at ``t`` (direct feedthrough), what a Python
+        block's ``step(t, u)`` returns. Our block FMUs compute exactly that.
+    ``"after"``: the outputs after the step (``y(t + dt)`` with the inputs
+        held at their values of ``t``): what the FMI importers' parallel
+        (Jacobi) schemes pass on at the next communication point.
+
+    :meth:`reset` (called by :meth:`Master.run` before the first step)
+    instantiates and initializes the FMU at ``start_time``;
+    :meth:`initial_outputs` are its outputs after initialization, what a
+    delayed (Jacobi) connection carries at the start. :meth:`close` frees it
+    (the caller's job: the master closes only its plant).
+
+    Parameters
+    ----------
+    fmu : FmuBlock
+        The FMU (not initialized); its name, inputs, outputs and units are the block's.
+    dt : float
+        The communication step (s).
+    start_time : float
+        Where :meth:`reset` initializes the FMU (s).
+    read : {"before", "after"}
+        When the outputs are read, relative to the step.
+    """
+
+    READS = ("before", "after")
+
+    def __init__(self, fmu: FmuBlock, dt: float, start_time: float = 0.0, read: str = "before") -> None:
+        if read not in self.READS:
+            raise ValueError(f"read: expected one of {self.READS}, got {read!r}")
+        self.fmu, self.dt, self.start_time, self.read = fmu, float(dt), float(start_time), read
+        self.name, self.inputs, self.outputs, self.units = fmu.name, fmu.inputs, fmu.outputs, fmu.units
+        self._out = np.zeros(len(self.outputs))
+        self._primed: np.ndarray | None = None
+
+    @property
+    def input_buffer(self) -> np.ndarray:
+        return self.fmu.input_buffer
+
+    def prime(self, u: np.ndarray) -> np.ndarray:
+        """Initialize now with the inputs ``u`` set, and keep the outputs as :meth:`initial_outputs`.
+
+        The next :meth:`reset` (the master's, at the start of its run) then keeps this instance.
+        """
+        self.reset()
+        self.fmu.set_inputs(u)
+        self._primed = self.fmu.get_outputs().copy()
+        return self._primed
+
+    def reset(self) -> None:
+        if self._primed is not None and self.fmu._component is not None:
+            self._initial, self._primed = self._primed, None
+            return
+        self._initial = self._primed = None
+        self.fmu.close()
+        self.fmu.initialize(self.start_time)
+
+    @property
+    def start_outputs(self) -> np.ndarray | None:
+        """The outputs the last run started from (:meth:`prime`'s), or None when it was not primed."""
+        return getattr(self, "_initial", None)
+
+    def initial_outputs(self) -> np.ndarray:
+        if getattr(self, "_initial", None) is not None:
+            return self._initial.copy()
+        return self.fmu.get_outputs().copy()
+
+    def step(self, t: float, u: np.ndarray) -> np.ndarray:
+        fmu = self.fmu
+        fmu.set_inputs(u)
+        if self.read == "after":
+            fmu.do_step(t, self.dt)
+            return fmu.get_outputs()
+        self._out[:] = fmu.get_outputs()  # the FMU's buffer is overwritten by the next get
+        fmu.do_step(t, self.dt)
+        return self._out
+
+    def close(self) -> None:
+        self.fmu.close()
