@@ -248,7 +248,7 @@ def run_ssp_file(path: str | Path, out: str | Path, step: float | None = None, s
                  "parameters": {c.name: c.parameters for c in system.components}}, indent=1))
             summary["figures"] = False
             if figures and embedded is not None and len(result.data) > 1 and stop_request.signame is None:
-                from cosim.figures import render_all
+                from cosim.rendering import render_all
 
                 render_all(work, with_animation=bool(embedded[0].data["output"]["animation"]))
                 summary["figures"] = True
