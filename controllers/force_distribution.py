@@ -74,7 +74,7 @@ Solver notes (casadi 3.8.2, measured here)
   there it stalls (and returns an infeasible point) on about 5 % of unrelated
   demands on the paper grasp, and on degenerate optima such as four contacts at
   rest. ``'compiled'`` passes them all the same (consecutive demands of a
-  trajectory are related: the solve takes 4.3 instead of 5.8 us on the paper
+  trajectory are related: the solve takes 3.9 instead of 5.8 us on the paper
   trajectory, with the same forces to 3e-14 N): a stalled solve fails the
   certificate and is retried from zero, like any non-optimal warm solve.
 * The linear index has a zero Hessian: qrqp then returns non-optimal vertices
@@ -743,21 +743,25 @@ def _classify(w: Any, i_feas: int, feas_tol: Any, opt_tol: Any) -> Any:
     return ca.if_else(total < ca.inf, ca.if_else(feas > feas_tol, 1, ca.if_else(kkt <= opt_tol, 0, 2)), 2)
 
 
-def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | None = None) -> ca.Function:
-    """One step of the ``'compiled'`` force distribution: ``(p, s, tol) -> (y, s_next)``, all of it in C.
+def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | None = None,
+                           retry: bool = False) -> ca.Function:
+    """One solve of the ``'compiled'`` force distribution: ``(p, s, tol) -> (y, s_next)``, all of it in C.
 
     ``p`` is the demand ``(phi, xdd, zdd, phidd, m, J)``, ``s`` the warm start
     (the last optimum's ``x``, ``lam_x``, ``lam_g``, and ``is_warm``; zeros: a cold
     start), ``tol = (feas_tol, opt_tol)``. ``y = [forces, status]`` and
-    ``s_next`` as in the module docstring: a warm solve that is not optimal is
-    retried once from zero; the state keeps an optimum only (when
-    ``config.warm_start``); non-finite forces of a failed solve are zeros. The
-    Python block and the block FMU (``fmu_plant/block_force.py``) both run this
-    function.
+    ``s_next`` as in the module docstring: the state keeps an optimum only (when
+    ``config.warm_start``), non-finite forces of a failed solve are zeros.
+
+    A warm solve that is not optimal is retried once from zero: by the caller
+    (the Python block: only then, so the common step costs one solve), or, with
+    ``retry=True``, inside the function (the block FMU, ``fmu_plant/block_force.py``:
+    the generated conditional costs about 2.6 us per call even when not taken,
+    measured).
 
     The warm start carries the multipliers: qrqp then starts from the previous
-    active set, which on the paper's trajectory saves a quarter of the solve
-    (5.8 -> 4.3 us, measured); where that stalls (unrelated demands, degenerate
+    active set, which on the paper's trajectory saves a third of the solve
+    (5.8 -> 3.9 us, measured); where that stalls (unrelated demands, degenerate
     optima: see the notes above) the certificate fails and the cold retry solves it.
     """
     pb = _build_problem(config) if problem is None else problem
@@ -770,20 +774,20 @@ def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | 
     tol = ca.MX.sym("tol", 2)
     # A non-finite demand fails (the solver's C may drop a NaN, e.g. in fmax, and certify a wrong point).
     demand_finite = ca.sum1(ca.fabs(p)) < ca.inf
-    w1 = solve(ca.vertcat(p, s[:n_s - 1]))
-    st1 = ca.if_else(demand_finite, _classify(w1, i_feas, tol[0], tol[1]), 2)
-    retry = ca.logic_and(ca.logic_and(st1 != 0, s[n_s - 1] != 0), demand_finite)
-    w = ca.if_else(retry, solve(ca.vertcat(p, ca.DM.zeros(n_s - 1))), w1, True)
+    w = solve(ca.vertcat(p, s[:n_s - 1]))
+    if retry:
+        st1 = ca.if_else(demand_finite, _classify(w, i_feas, tol[0], tol[1]), 2)
+        again = ca.logic_and(ca.logic_and(st1 != 0, s[n_s - 1] != 0), demand_finite)
+        w = ca.if_else(again, solve(ca.vertcat(p, ca.DM.zeros(n_s - 1))), w, True)
     st = ca.if_else(demand_finite, _classify(w, i_feas, tol[0], tol[1]), 2)
     sol = w[:nx]
     finite = ca.sum1(ca.fabs(sol)) < ca.inf
     forces = ca.if_else(ca.logic_and(st == 2, ca.logic_not(finite)), ca.DM.zeros(nx), sol)
     if config.warm_start:
-        optimal = st == 0
-        s_next = ca.if_else(optimal, ca.vertcat(w[:i_feas], 1), ca.DM.zeros(n_s))
+        s_next = ca.if_else(st == 0, ca.vertcat(w[:i_feas], 1), ca.DM.zeros(n_s))
     else:
         s_next = ca.DM.zeros(n_s)
-    name = f"force_step_k{config.n_contacts}_{config.objective}"
+    name = f"force_step_k{config.n_contacts}_{config.objective}" + ("_retry" if retry else "")
     return ca.Function(name, [p, s, tol], [ca.vertcat(forces, st), s_next], ["p", "s", "tol"], ["y", "s_next"])
 
 
@@ -791,7 +795,7 @@ _FROM_STEP = object()  # ForceDistribution._last: the status is the fast path's 
 
 
 class _CompiledBackend:
-    """:func:`compiled_step_function` generated to C and called via ctypes: one call per solve.
+    """:func:`compiled_step_function` generated to C and called via ctypes: one call per solve (two on a retry).
 
     The demand, the warm state and the tolerances are the compiled function's
     own input buffers (the block's inputs are gathered straight into the
@@ -820,10 +824,20 @@ class _CompiledBackend:
         self._s[:] = 0.0
 
     def step(self) -> float:
-        """Solve for the demand in :attr:`demand`; the forces and status are in :attr:`y`. Returns the status code."""
+        """Solve for the demand in :attr:`demand`; the forces and status are in :attr:`y`. Returns the status code.
+
+        A warm solve that is not optimal is retried once from zero (its ``s_next`` is the cold start).
+        """
+        s = self._s
+        was_warm = s[-1]
         self._call()
-        self._s[:] = self._s_next
-        return self.y[-1]
+        s[:] = self._s_next
+        code = self.y[-1]
+        if code != 0.0 and was_warm:
+            self._call()
+            s[:] = self._s_next
+            code = self.y[-1]
+        return code
 
     def solve(self, params: np.ndarray | tuple[float, ...]) -> tuple[np.ndarray, Status]:
         """Solve for ``params``; the forces are a view of the output buffer (valid until the next solve)."""

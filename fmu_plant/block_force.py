@@ -38,7 +38,7 @@ def force_model(scn: Any, configs: Any) -> BlockModel:
     units.update({name: "N" for name in outputs[:-1]})
     units["force.status"] = "1"
     problem = _build_problem(cfg)
-    step_function = compiled_step_function(cfg, problem)  # the Python block's compiled step, the same C
+    step_function = compiled_step_function(cfg, problem, retry=True)  # the Python block's solve, and its retry
     nx, ng = problem.n_x, problem.n_g
     n_s = warm_state_size(problem)
 
