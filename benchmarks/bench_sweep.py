@@ -14,7 +14,9 @@ It prints both wall times and the speed-up, with and without the cluster's
 start-up (spawning the worker processes, importing the toolchain and assembling
 the loop in them),
 and the throughput the machine offers to that many concurrent processes right
-now (a shared machine offers less than its CPU count), and checks that both
+now (a shared machine offers less than its CPU count), for a pure-Python loop
+(``available``) and for sweep points run by plain processes without Dask
+(``ceiling``: what the cores give this workload), and checks that both
 give the same metrics. The FMU and the controllers' C come from the build
 cache (warmed before timing), so neither side compiles.
 
@@ -55,6 +57,39 @@ def effective_cores(n: int) -> float:
         list(pool.map(_burn, [6_000_000] * n))
         together = time.perf_counter() - started
     return n * one / together
+
+
+def _points_in_process(task: dict, data: bytes, n: int) -> float:
+    """Seconds per point of ``n`` runs of ``task`` from a ready loop, in this process (a pool worker)."""
+    from cosim.sweep import prime_worker, run_point
+
+    prime_worker(task, data)
+    run_point(task, data)  # the first run after the build
+    started = time.perf_counter()
+    for _ in range(n):
+        run_point(task, data)
+    return (time.perf_counter() - started) / n
+
+
+def workload_ceiling(plan, n: int, runs: int = 2) -> float:
+    """Throughput of ``n`` plain processes running sweep points at once against one: the best a sweep gets here.
+
+    The same code as a sweep worker, without Dask; below ``effective_cores`` when the
+    points compete for what the cores share (caches, memory bandwidth, a host's
+    hyper-threads).
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from cosim.sweep import point_task
+
+    first = plan.points[0]
+    args = (point_task(plan, first), plan.plants[first.plant].data, runs)
+    with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(int, range(n)))  # start the processes
+        alone = pool.submit(_points_in_process, *args).result()
+        together = max(f.result() for f in [pool.submit(_points_in_process, *args) for _ in range(n)])
+    return n * alone / together
 
 
 def sequential(plan) -> tuple[float, list[dict]]:
@@ -98,12 +133,13 @@ def main() -> None:
     stop = float(first.scenario.data["simulation"]["stop"])
     print(f"mass sweep: {len(plan.points)} points of {stop:.3f} s simulated (1 ms steps), DSMC only; "
           f"{os.cpu_count()} CPUs on this machine, load average {os.getloadavg()[0]:.2f}")
-    print(f"  {'':>6} {'available':>9} {'sequential':>10} {'sweep':>7} {'start-up':>8} {'runs':>6} "
+    print(f"  {'':>6} {'available':>9} {'ceiling':>8} {'sequential':>10} {'sweep':>7} {'start-up':>8} {'runs':>6} "
           f"{'speed-up':>8} {'w/o start-up':>12} {'one run':>8} {'(worker)':>8}")
     results = []
     ideal = min(args.workers, os.cpu_count() or 1)
     for r in range(args.repeats):
         before = effective_cores(args.workers)
+        ceiling = workload_ceiling(plan, args.workers)
         seq_wall, seq_rows = sequential(plan)
         with tempfile.TemporaryDirectory() as tmp:
             report = run_sweep(plan, tmp, workers=args.workers, show_progress=False, figure=False)
@@ -114,8 +150,9 @@ def main() -> None:
         quiet = cores >= 0.85 * ideal
         seq_run = statistics.median(row["wall_time_s"] for row in seq_rows)
         sweep_run = statistics.median(row["wall_time_s"] for row in report.rows)
-        results.append((seq_wall / report.wall_time_s, seq_wall / compute, cores, quiet, seq_run, sweep_run))
-        print(f"  {'#' + str(r + 1):>6} {cores:8.2f}x {seq_wall:9.2f}s {report.wall_time_s:6.2f}s "
+        results.append((seq_wall / report.wall_time_s, seq_wall / compute, cores, quiet, seq_run, sweep_run,
+                        ceiling))
+        print(f"  {'#' + str(r + 1):>6} {cores:8.2f}x {ceiling:7.2f}x {seq_wall:9.2f}s {report.wall_time_s:6.2f}s "
               f"{report.startup_s:7.2f}s {compute:5.2f}s {results[-1][0]:7.2f}x {results[-1][1]:11.2f}x "
               f"{seq_run:7.3f}s {sweep_run:7.3f}s" + ("" if quiet else "  (machine shared: contended)"))
         by_mass = {row["object.m"]: row for row in report.rows}
@@ -127,12 +164,14 @@ def main() -> None:
     for label, kept in (("all pairs", results), ("the uncontended pairs", [x for x in results if x[3]])):
         if not kept or (label != "all pairs" and len(kept) == len(results)):
             continue
-        med = [statistics.median(x[k] for x in kept) for k in (0, 1, 2, 4, 5)]
+        med = [statistics.median(x[k] for x in kept) for k in (0, 1, 2, 4, 5, 6)]
         print(f"  median over {label} ({len(kept)}) with {args.workers} worker processes: {med[0]:.2f}x end to "
-              f"end, {med[1]:.2f}x without the cluster start-up; {med[2]:.2f}x available; one run "
-              f"{med[3]:.3f} s in this process, {med[4]:.3f} s in a worker")
+              f"end, {med[1]:.2f}x without the cluster start-up; {med[2]:.2f}x available, {med[5]:.2f}x ceiling "
+              f"of this workload; one run {med[3]:.3f} s in this process, {med[4]:.3f} s in a worker")
     print("  (available: the throughput of that many concurrent CPU-bound processes against one, the lower of "
-          "the measures just before and after the pair; below the CPU count when the machine is shared)")
+          "the measures just before and after the pair; below the CPU count when the machine is shared.\n"
+          "   ceiling: the same for that many plain processes running sweep points (no Dask): what the cores "
+          "give this workload, which competes for what they share)")
 
 
 if __name__ == "__main__":  # the local cluster spawns worker processes: guard the entry point

@@ -927,7 +927,13 @@ class _Cluster:
             # which slows a pure-Python loop like ours (measured 10-30 % of a run's CPU time).
             # The worker processes start with SIGINT ignored (inherited): Ctrl-C reaches the whole process
             # group, and only this process handles it (cancels the runs, then closes the cluster).
-            with dask.config.set({"distributed.worker.profile.enabled": False}), _sigint_ignored(), \
+            # Nor Dask's MALLOC_TRIM_THRESHOLD_ = 64 KiB for the worker processes: glibc then hands every freed
+            # block above 64 KiB back to the system, and each step's and each metric's temporaries fault their
+            # pages in again: a point cost 0.9-1.2 s of CPU in a worker instead of 0.55-0.8 s (measured).
+            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+                       if k != "MALLOC_TRIM_THRESHOLD_"}
+            with dask.config.set({"distributed.worker.profile.enabled": False,
+                                  "distributed.nanny.pre-spawn-environ": environ}), _sigint_ignored(), \
                     warnings.catch_warnings():
                 # The in-process scheduler's HTTP server falls back to another port when 8787 is taken
                 # (another cluster on this machine) and warns; the sweep does not use that server.
