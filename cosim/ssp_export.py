@@ -11,7 +11,6 @@ scenario) bound like the plant's.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from pathlib import Path
 
 from cosim.ssp_format import Component, Experiment, SspError, System, fmu_connectors, write_ssp
@@ -19,14 +18,6 @@ from cosim.ssp_run import META_MEMBER, SCENARIO_MEMBER
 
 #: The kinds of block a scenario's master holds, by block name (cosim.run's names).
 BLOCK_KINDS = ("trajectory", "load", "force", "controller")
-
-
-def _block_fmu_builder() -> Callable[..., Path] | None:
-    try:
-        from fmu_plant.block_fmu import build_block_fmu
-    except ImportError:
-        return None
-    return build_block_fmu
 
 
 def _parameter_starts(description: object) -> dict[str, float | int | bool]:
@@ -56,6 +47,7 @@ def export_ssp(scn: object, out: str | Path, fmi: str = "2", force: bool = False
     """
     from cosim.fmu_block import read_description
     from cosim.run import assemble, block_configs
+    from fmu_plant.block_fmu import build_block_fmu
     from fmu_plant.build import build_fmu
     from fmu_plant.model import ModelSpec
 
@@ -72,12 +64,10 @@ def export_ssp(scn: object, out: str | Path, fmi: str = "2", force: bool = False
         fmu = build_fmu(ModelSpec(plant["arms"], plant["segments"], plant["arm_model"]), fmi).path
     asm = assemble(scn, fmu_path=fmu, configs=block_configs(scn))
     master = asm.master
-    builder = _block_fmu_builder()
-    missing = [n for n in master.blocks if n not in BLOCK_KINDS or builder is None]
+    missing = [n for n in master.blocks if n not in BLOCK_KINDS]
     if missing:
-        why = ("fmu_plant.block_fmu is not available" if builder is None
-               else "a user's controller class has no FMU")
-        raise SspError(f"export-ssp: expected an FMU for every block, got none for {', '.join(missing)} ({why})")
+        raise SspError(f"export-ssp: expected an FMU for every block, got none for {', '.join(missing)} "
+                       "(a user's controller class has no FMU)")
     connected = {c.target for c in master.connections}
 
     def component(name: str, path: Path, parameters: dict[str, float | int | bool]) -> Component:
@@ -87,7 +77,7 @@ def export_ssp(scn: object, out: str | Path, fmi: str = "2", force: bool = False
 
     components = [component(master.plant.name, fmu, master.plant.parameters)]
     for name, block in master.blocks.items():
-        path = Path(builder(name, scn, fmi_version=int(fmi), force=force))
+        path = Path(build_block_fmu(name, scn, fmi_version=int(fmi), force=force))
         md = read_description(path)
         ins = tuple(v.name for v in md.modelVariables if v.causality == "input")
         outs = tuple(v.name for v in md.modelVariables if v.causality == "output")
