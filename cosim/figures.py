@@ -492,50 +492,82 @@ def _gif_palette(samples: list[np.ndarray], colors: int = 128) -> np.ndarray:
     return np.vstack([[255, 255, 255], [0, 0, 0], np.reshape(cut, (-1, 3))]).astype(np.uint8)
 
 
-def _nearest(pixels: np.ndarray, palette: np.ndarray) -> np.ndarray:
-    """Index of the palette entry nearest (Euclidean RGB) to each of the (n, 3) ``pixels``."""
-    key = (pixels[:, 0].astype(np.int32) << 16) | (pixels[:, 1].astype(np.int32) << 8) | pixels[:, 2]
-    unique, inverse = np.unique(key, return_inverse=True)
-    rgb = np.c_[unique >> 16, (unique >> 8) & 255, unique & 255]
-    d = ((rgb[:, None, :] - palette[None, :, :].astype(np.int32)) ** 2).sum(axis=2)
-    return d.argmin(axis=1).astype(np.uint8)[inverse]
+class _PaletteLookup:
+    """Index of the palette entry nearest (Euclidean RGB) to each of (n, 3) pixels, colours remembered.
+
+    A table over all 2^24 colours (16 MB) holds the index of each colour met so
+    far; a frame's new colours are matched against the palette, the rest looked up.
+    """
+
+    _UNKNOWN = 255  # a palette has at most 254 entries here
+
+    def __init__(self, palette: np.ndarray) -> None:
+        if len(palette) >= self._UNKNOWN:
+            raise ValueError(f"palette: expected fewer than {self._UNKNOWN} entries, got {len(palette)}")
+        self.palette = palette.astype(np.int32)
+        self.table = np.full(1 << 24, self._UNKNOWN, dtype=np.uint8)
+
+    def __call__(self, pixels: np.ndarray) -> np.ndarray:
+        key = (pixels[:, 0].astype(np.int32) << 16) | (pixels[:, 1].astype(np.int32) << 8) | pixels[:, 2]
+        index = self.table[key]
+        unknown = index == self._UNKNOWN
+        if unknown.any():
+            new = np.unique(key[unknown])
+            rgb = np.c_[new >> 16, (new >> 8) & 255, new & 255]
+            d = ((rgb[:, None, :] - self.palette[None, :, :]) ** 2).sum(axis=2)
+            self.table[new] = d.argmin(axis=1).astype(np.uint8)
+            index = self.table[key]
+        return index
 
 
 def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
     """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`.
 
     The still part (axes, grid, path, legend) is drawn once; each frame restores
-    it and draws only the arms, the object, the bases and the time (blitting). All
-    frames share one palette (white, black and a median cut of the first, middle
-    and last frame), and only the pixels a frame drew are mapped to it, so a frame
-    costs a few milliseconds instead of a full figure render.
+    it and draws only the arms, the object, the bases and the time (blitting).
+    The base labels do not move: they are drawn once, and each frame pastes their
+    boxes back over the arms. All frames share one palette (white, black and a
+    median cut of the first, middle and last frame); only the pixels a frame drew
+    are mapped to it, through a table of the colours met so far. A frame costs a
+    few milliseconds instead of a full figure render.
     """
+    from matplotlib.text import Annotation
     from PIL import Image
 
     fig, anim = animation_figure(r, frames)
     try:
+        labels = [a for a in anim.artists if isinstance(a, Annotation)]
+        moving = [a for a in anim.artists if not isinstance(a, Annotation)]
         for artist in anim.artists:
             artist.set_animated(True)
         canvas = fig.canvas
         canvas.draw()
         background = canvas.copy_from_bbox(fig.bbox)
         still = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        renderer = canvas.get_renderer()
+        for label in labels:
+            fig.draw_artist(label)
+        label_boxes = [canvas.copy_from_bbox(label.get_bbox_patch().get_window_extent(renderer).padded(1))
+                       for label in labels]
         rgb_frames = []
         for f in range(anim.count):
             canvas.restore_region(background)
             anim.draw(f)
-            for artist in anim.artists:
+            for artist in moving:
                 fig.draw_artist(artist)
+            for box in label_boxes:
+                canvas.restore_region(box)
             rgb_frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     finally:
         plt.close(fig)
     palette = _gif_palette([rgb_frames[0], rgb_frames[len(rgb_frames) // 2], rgb_frames[-1]])
-    still_index = _nearest(still.reshape(-1, 3), palette).reshape(still.shape[:2])
+    lookup = _PaletteLookup(palette)
+    still_index = lookup(still.reshape(-1, 3)).reshape(still.shape[:2])
     indexed = []
     for rgb in rgb_frames:
         index = still_index.copy()
         moved = (rgb != still).any(axis=2)  # only what the frame drew differs from the still part
-        index[moved] = _nearest(rgb[moved], palette)
+        index[moved] = lookup(rgb[moved])
         im = Image.fromarray(index, mode="P")
         im.putpalette(palette.ravel().tolist())
         indexed.append(im)
