@@ -108,7 +108,7 @@ class FmuBlock:
         self._in_vr = self._vr_array(self.inputs)
         self._out_vr = self._vr_array(self.outputs)
         self._in_val = np.zeros(len(self.inputs))
-        self._out_val = np.zeros(len(self.outputs))
+        self._out_val = self._own_out_val = np.zeros(len(self.outputs))
         self._in_ptr = self._in_val.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._out_ptr = self._out_val.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self.dt: float | None = None
@@ -272,6 +272,23 @@ class FmuBlock:
     def input_buffer(self) -> np.ndarray:
         """The array :meth:`set_inputs` hands to the FMU: fill it in place and pass it to skip a copy."""
         return self._in_val
+
+    def output_into(self, buffer: np.ndarray | None) -> None:
+        """Have :meth:`get_outputs` write into ``buffer`` (and return it); ``None``: the block's own buffer again.
+
+        For a caller that keeps the outputs in an array of its own (the master's
+        bus): one copy per step less. Call it before :meth:`initialize`.
+        """
+        if self._component is not None:
+            raise FmuError(f"{self.name}: output_into() expected before initialize()")
+        if buffer is None:
+            buffer = self._own_out_val
+        elif not (isinstance(buffer, np.ndarray) and buffer.dtype == np.float64 and buffer.shape == (self._n_out,)
+                  and buffer.flags.c_contiguous and buffer.flags.writeable):
+            raise FmuSignalError(f"{self.name}: output_into expected a writeable contiguous float64 array of "
+                                 f"shape ({self._n_out},), got {getattr(buffer, 'shape', type(buffer).__name__)}")
+        self._out_val = buffer
+        self._out_ptr = buffer.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
     def set_inputs(self, values: np.ndarray) -> None:
         """Set all wired inputs (ordered as :attr:`inputs`)."""

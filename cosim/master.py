@@ -267,15 +267,22 @@ class Master:
         plant_cols = self._in_cols[plant.name]
         plant_in = self._input_buffer(plant)
         get_outputs, set_inputs, do_step = plant.get_outputs, plant.set_inputs, plant.do_step
+        # A plant that can write its outputs straight into the bus saves the copy per step.
+        direct = hasattr(plant, "output_into")
         message, completed, k, n_rows = "completed", True, 0, 0
         started = time.perf_counter()
         try:
+            if direct:
+                plant.output_into(bus[out_lo:out_hi])
             plant.initialize(start_time)
             report_every = max(1, n_steps // 100)
             for k in range(n_steps + 1):
                 t = start_time + k * h
                 bus[0] = t
-                bus[out_lo:out_hi] = get_outputs()
+                if direct:
+                    get_outputs()
+                else:
+                    bus[out_lo:out_hi] = get_outputs()
                 if jacobi:
                     prev[:] = bus
                 for step, cols, u, out, every in stages:
@@ -302,5 +309,7 @@ class Master:
             message, completed = f"stopped at t = {start_time + k * h:.4f} s: {exc}", False
         finally:
             plant.close()
+            if direct:
+                plant.output_into(None)
         wall = time.perf_counter() - started
         return RunResult(names, self.signal_units(), data[:n_rows], completed, message, wall, max(n_rows - 1, 0))
