@@ -1,4 +1,4 @@
-"""Sanitizer and call-sequence fuzz suite of the plant FMU (issue 12).
+"""Sanitizer and call-sequence fuzz suite of the plant FMU (issue 12) and of the block FMUs (issue 16).
 
 The FMU's own sources are compiled with AddressSanitizer, UndefinedBehaviorSanitizer (with
 float-cast-overflow) and LeakSanitizer, ``-fno-sanitize-recover=all``, and driven by
@@ -55,6 +55,28 @@ def test_fuzzed_call_sequences_find_no_crash_report_or_hang(plant_fmu, sanitizer
     exe = build_fuzzer(plant_fmu(arm_model, fmi, 2, segments), fmi, work)
     n = _sequences()
     status, out, summary = run_fuzzer(exe, seed=12, sequences=n)
+    print(out[-2000:])
+    assert summary, out[-4000:]
+    assert status == 0 and summary["failures"] == 0, out[-20000:]
+    assert summary["sequences"] == n and summary["calls"] > 10 * n
+
+
+#: Block FMUs (issue 16): the discrete core behind the same wrappers; (kind, scenario, FMI version).
+BLOCK_CONFIGS = [("controller", "paper", "2"), ("trajectory", "paper", "2"), ("force", "paper", "2"),
+                 ("load", "paper-estimated", "2"), ("force", "paper-estimated", "3"), ("trajectory", "paper", "3")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("kind", "scenario", "fmi"), BLOCK_CONFIGS)
+def test_fuzzed_call_sequences_of_block_fmus_find_no_crash_report_or_hang(sanitizer_work, kind, scenario, fmi):
+    from cosim.scenario import load
+    from fmu_plant.block_fmu import build_block_fmu
+
+    work = sanitizer_work / f"block-{kind}-{scenario}-fmi{fmi}"
+    work.mkdir()
+    exe = build_fuzzer(build_block_fmu(kind, load(scenario), int(fmi)), fmi, work)
+    n = min(_sequences(), 2000)  # each sequence of the force FMU runs the solver: a share of the plant's count
+    status, out, summary = run_fuzzer(exe, seed=16, sequences=n)
     print(out[-2000:])
     assert summary, out[-4000:]
     assert status == 0 and summary["failures"] == 0, out[-20000:]
