@@ -71,13 +71,11 @@ def _cmd_build_fmu(args: argparse.Namespace) -> int:
 
 def _build_block_fmu(args: argparse.Namespace) -> int:
     """``build-fmu --block KIND [SCENARIO]``: one controller block of the scenario as a Co-Simulation FMU."""
-    import os
-    import shutil
     import time
 
     from cosim.scenario import load
     from fmu_plant.block_fmu import build_block_fmu
-    from fmu_plant.cache import check_writable
+    from fmu_plant.cache import check_writable, copy_out
 
     check_writable()
     scn = load(args.scenario)
@@ -85,16 +83,7 @@ def _build_block_fmu(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     path = build_block_fmu(args.block, scn, int(args.fmi), force=args.force)
     if args.output:
-        out = Path(args.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        part = out.with_name(f".{out.name}.{os.getpid()}.part")
-        try:
-            shutil.copyfile(path, part)
-            os.replace(part, out)
-        except BaseException:
-            part.unlink(missing_ok=True)
-            raise
-        path = out
+        path = copy_out(path, Path(args.output))
     print(f"{path} ({time.perf_counter() - started:.1f} s)")
     return 0
 

@@ -160,14 +160,19 @@ def render_all(directory: Path, with_animation: bool = True, tables: Tables | No
     """Render every figure of the run saved in ``directory`` into ``directory/figures`` (and the animation).
 
     ``tables`` maps a run directory (``directory``, ``directory/conventional``) to
-    the rows of its ``results.csv`` when the caller holds them (else the files are
-    read); ``timer`` gets the phase ``figures``; with ``worker``, the animation and
+    the rows of its ``results.csv`` when the caller holds them (else each file is
+    read once here); ``timer`` gets the phase ``figures``; with ``worker``, the animation and
     about half of the rest are rendered in that process meanwhile.
     """
+    from cosim.recorder import read_results_csv
+
     directory = Path(directory)
-    tables = tables or {}
     timer = timer or PhaseTimer()
     with timer.phase("figures"):
+        tables = dict(tables or {})
+        for run in (directory, directory / "conventional"):  # read once, not once per figure
+            if run not in tables and (run / "results.csv").is_file():
+                tables[run] = read_results_csv(run)
         jobs = figure_jobs(directory, tables, with_animation)
         _log.info("rendering %d figures%s ...", len(jobs), " on 2 processes" if worker else "")
         if worker is None:

@@ -41,7 +41,16 @@ from fmu_plant.build import (
     shared_library_suffix,
 )
 from fmu_plant.cache import HIDDEN_FLAGS, cache_root, compile_shared, content_key, entry_valid, record_entry
-from fmu_plant.variables import INPUT, KIND_CODES, OUTPUT, PARAMETER, STATE, VARIABILITY_CODES, Variable, xml_attributes
+from fmu_plant.variables import (
+    INPUT,
+    OUTPUT,
+    PARAMETER,
+    STATE,
+    VARIABILITY_CODES,
+    Variable,
+    render_var_table,
+    xml_attributes,
+)
 
 __all__ = ["BLOCK_KINDS", "BlockFmuError", "block_variable_table", "build_block_fmu"]
 
@@ -133,14 +142,7 @@ def render_block_data(model: BlockModel, table: list[Variable], guid: str, sizes
     for key, value in sizes.items():
         h.append(f"#define MODEL_{key} {max(value, 1)}")
     h.append("#endif")
-    c = ["/* Generated from the variable table of fmu_plant/block_fmu.py: do not edit. */",
-         '#include "core.h"', "", "const VarInfo MODEL_VARS[MODEL_NVARS] = {"]
-    for v in table:
-        c.append(f"    {{{KIND_CODES[v.kind]}, {_VARIABILITY[v.variability]}, {v.index}}}, /* {v.vr}: {v.name} */")
-    c.append("};")
-    c.append("const char *const MODEL_VAR_NAMES[MODEL_NVARS] = {")
-    c += [f'    "{v.name}",' for v in table]
-    c.append("};")
+    c = render_var_table(table, "fmu_plant/block_fmu.py", _VARIABILITY)
     params = model.params or ()
     start = [p.start for p in params] or [0.0]
     low = [_fmt(p.min) if p.min is not None else "-1e308" for p in params] or ["0.0"]
@@ -204,18 +206,10 @@ def render_block_description_fmi2(model: BlockModel, table: list[Variable], guid
     lines.append("  </ModelVariables>")
     lines.append("  <ModelStructure>")
     if model.outputs:
-        lines.append("    <Outputs>")
-        for v in table:
-            if v.kind == OUTPUT:
-                dep = " ".join(str(vr + 1) for vr in deps[v.name])
-                lines.append(f'      <Unknown index="{v.vr + 1}" dependencies="{dep}"/>')
-        lines.append("    </Outputs>")
-        lines.append("    <InitialUnknowns>")
-        for v in table:
-            if v.kind == OUTPUT:
-                dep = " ".join(str(vr + 1) for vr in deps[v.name])
-                lines.append(f'      <Unknown index="{v.vr + 1}" dependencies="{dep}"/>')
-        lines.append("    </InitialUnknowns>")
+        unknowns = [f'      <Unknown index="{v.vr + 1}" dependencies="{" ".join(str(vr + 1) for vr in deps[v.name])}"/>'
+                    for v in table if v.kind == OUTPUT]
+        lines += ["    <Outputs>", *unknowns, "    </Outputs>", "    <InitialUnknowns>", *unknowns,
+                  "    </InitialUnknowns>"]
     lines.append("  </ModelStructure>")
     lines.append("</fmiModelDescription>")
     return "\n".join(lines) + "\n"

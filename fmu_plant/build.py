@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -32,18 +31,18 @@ from fmu_plant.cache import (
     compile_shared,
     compiler,
     content_key,
+    copy_out,
     entry_valid,
     record_entry,
 )
 from fmu_plant.model import ModelSpec, PlantModel
 from fmu_plant.variables import (
     DERIVATIVE,
-    KIND_CODES,
     OUTPUT,
     STATE,
-    VARIABILITY_CODES,
     Variable,
     dependencies,
+    render_var_table,
     variable_table,
     xml_attributes,
 )
@@ -131,14 +130,7 @@ def render_model_data(model: PlantModel, table: list[Variable], guid: str, sizes
     for key, value in sizes.items():
         h.append(f"#define MODEL_{key} {max(value, 1)}")
     h.append("#endif")
-    c = ['/* Generated from the variable table of fmu_plant/variables.py: do not edit. */',
-         '#include "core.h"', "", "const VarInfo MODEL_VARS[MODEL_NVARS] = {"]
-    for v in table:
-        c.append(f"    {{{KIND_CODES[v.kind]}, {VARIABILITY_CODES[v.variability]}, {v.index}}}, /* {v.vr}: {v.name} */")
-    c.append("};")
-    c.append("const char *const MODEL_VAR_NAMES[MODEL_NVARS] = {")
-    c += [f'    "{v.name}",' for v in table]
-    c.append("};")
+    c = render_var_table(table, "fmu_plant/variables.py")
     inf = "1e308"
     c.append("const double MODEL_PARAM_START[MODEL_NP] = {" + ", ".join(_fmt(p.start) for p in model.params) + "};")
     c.append("const double MODEL_PARAM_MIN[MODEL_NP] = {"
@@ -319,15 +311,7 @@ def build_fmu(
             record_entry(cached_path)
             _log.info("plant FMU: packaged %s in %.1f s", cached_path.name, time.perf_counter() - started)
     if output is not None:
-        output = Path(output)
-        output.parent.mkdir(parents=True, exist_ok=True)
-        tmp_out = output.with_name(f".{output.name}.{os.getpid()}.part")
-        try:
-            shutil.copyfile(cached_path, tmp_out)
-            os.replace(tmp_out, output)
-        except BaseException:
-            tmp_out.unlink(missing_ok=True)
-            raise
+        output = copy_out(cached_path, output)
     return BuiltFmu(output or cached_path, spec, fmi_version, cached, time.perf_counter() - started)
 
 

@@ -121,6 +121,20 @@ def compile_shared(
 # -- entries: integrity -------------------------------------------------------------
 
 
+def copy_out(entry: Path, output: Path) -> Path:
+    """Copy a cache ``entry`` to ``output`` through a temporary file and a rename (no half-written file)."""
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    part = output.with_name(f".{output.name}.{os.getpid()}.part")
+    try:
+        shutil.copyfile(entry, part)
+        os.replace(part, output)
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    return output
+
+
 def check_writable() -> Path:
     """The cache root, created if needed; a cache that cannot be written is one clear error.
 

@@ -106,6 +106,24 @@ def variable_table(model: PlantModel) -> list[Variable]:
     return table
 
 
+def render_var_table(table: list[Variable], source: str,
+                     variability_codes: dict[str, int] = VARIABILITY_CODES) -> list[str]:
+    """The C lines of ``MODEL_VARS`` and ``MODEL_VAR_NAMES`` for ``table`` (``source``: the file it comes from).
+
+    One renderer for the plant's and the blocks' ``model_data.c``, so that the value
+    references of the C table are those of the model description.
+    """
+    c = [f"/* Generated from the variable table of {source}: do not edit. */",
+         '#include "core.h"', "", "const VarInfo MODEL_VARS[MODEL_NVARS] = {"]
+    for v in table:
+        c.append(f"    {{{KIND_CODES[v.kind]}, {variability_codes[v.variability]}, {v.index}}}, /* {v.vr}: {v.name} */")
+    c.append("};")
+    c.append("const char *const MODEL_VAR_NAMES[MODEL_NVARS] = {")
+    c += [f'    "{v.name}",' for v in table]
+    c.append("};")
+    return c
+
+
 def xml_attributes(v: Variable, derivative_ref: str | None) -> tuple[list[str], list[str]]:
     """XML attributes of ``v``: (the variable's own, its type's).
 
