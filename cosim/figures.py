@@ -493,7 +493,7 @@ def _gif_palette(samples: list[np.ndarray], colors: int = 128) -> np.ndarray:
 
 
 class _PaletteLookup:
-    """Index of the palette entry nearest (Euclidean RGB) to each of (n, 3) pixels, colours remembered.
+    """Index of the palette entry nearest (Euclidean RGB) to each of n :func:`_packed` pixels, colours remembered.
 
     A table over all 2^24 colours (16 MB) holds the index of each colour met so
     far; a frame's new colours are matched against the palette, the rest looked up.
@@ -508,16 +508,32 @@ class _PaletteLookup:
         self.table = np.full(1 << 24, self._UNKNOWN, dtype=np.uint8)
 
     def __call__(self, pixels: np.ndarray) -> np.ndarray:
-        key = (pixels[:, 0].astype(np.int32) << 16) | (pixels[:, 1].astype(np.int32) << 8) | pixels[:, 2]
+        """Palette indices of ``pixels``, each a :func:`_packed` uint32 (its alpha byte is ignored)."""
+        key = pixels & _RGB_MASK
         index = self.table[key]
         unknown = index == self._UNKNOWN
         if unknown.any():
             new = np.unique(key[unknown])
-            rgb = np.c_[new >> 16, (new >> 8) & 255, new & 255]
+            rgb = _unpacked(new).astype(np.int32)
             d = ((rgb[:, None, :] - self.palette[None, :, :]) ** 2).sum(axis=2)
             self.table[new] = d.argmin(axis=1).astype(np.uint8)
             index = self.table[key]
         return index
+
+
+#: The RGB bytes of a :func:`_packed` pixel (little-endian: R is the lowest byte, A the highest).
+_RGB_MASK = np.uint32(0x00FFFFFF)
+
+
+def _packed(rgba: Any) -> np.ndarray:
+    """An (h, w, 4) uint8 RGBA buffer as an (h, w) uint32 array (a copy): one number per pixel."""
+    a = np.array(rgba, dtype=np.uint8, copy=True)
+    return a.view("<u4")[..., 0]
+
+
+def _unpacked(packed: np.ndarray) -> np.ndarray:
+    """The RGB bytes of :func:`_packed` pixels: shape ``packed.shape + (3,)``, uint8."""
+    return np.ascontiguousarray(packed, dtype="<u4")[..., None].view(np.uint8)[..., :3]
 
 
 def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
@@ -543,13 +559,13 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
         canvas = fig.canvas
         canvas.draw()
         background = canvas.copy_from_bbox(fig.bbox)
-        still = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        still_rgba = np.asarray(canvas.buffer_rgba()).copy()
         renderer = canvas.get_renderer()
         for label in labels:
             fig.draw_artist(label)
         label_boxes = [canvas.copy_from_bbox(label.get_bbox_patch().get_window_extent(renderer).padded(1))
                        for label in labels]
-        rgb_frames = []
+        rgba_frames = []  # each pixel as one uint32 (R, G, B, A bytes): a frame compares in one pass
         for f in range(anim.count):
             canvas.restore_region(background)
             anim.draw(f)
@@ -557,17 +573,19 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
                 fig.draw_artist(artist)
             for box in label_boxes:
                 canvas.restore_region(box)
-            rgb_frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+            rgba_frames.append(_packed(canvas.buffer_rgba()))
     finally:
         plt.close(fig)
-    palette = _gif_palette([rgb_frames[0], rgb_frames[len(rgb_frames) // 2], rgb_frames[-1]])
+    rgb = [_unpacked(rgba_frames[k]) for k in (0, len(rgba_frames) // 2, -1)]
+    palette = _gif_palette(rgb)
     lookup = _PaletteLookup(palette)
-    still_index = lookup(still.reshape(-1, 3)).reshape(still.shape[:2])
+    still_packed = _packed(still_rgba)
+    still_index = lookup(still_packed.ravel()).reshape(still_packed.shape)
     indexed = []
-    for rgb in rgb_frames:
+    for packed in rgba_frames:
         index = still_index.copy()
-        moved = (rgb != still).any(axis=2)  # only what the frame drew differs from the still part
-        index[moved] = lookup(rgb[moved])
+        moved = packed != still_packed  # only what the frame drew differs from the still part
+        index[moved] = lookup(packed[moved])
         im = Image.fromarray(index, mode="P")
         im.putpalette(palette.ravel().tolist())
         indexed.append(im)

@@ -290,3 +290,20 @@ def test_sweep_figure_reads_at_a_glance(tmp_path):
     assert _axes_by_title(fig, "RMS error, 2nd cycle").get_yscale() == "log"  # 0.05..0.2 mm and the 1 mm line
     assert_no_overlapping_labels(fig)
     plt.close(fig)
+
+
+def test_gif_palette_lookup_is_the_nearest_entry_for_packed_pixels():
+    rng = np.random.default_rng(7)
+    palette = rng.integers(0, 256, size=(40, 3)).astype(np.uint8)
+    rgba = rng.integers(0, 256, size=(30, 50, 4)).astype(np.uint8)
+    rgba[:5] = rgba[5:10]  # colours met twice: the second time from the table
+    packed = figures._packed(rgba)
+    assert packed.shape == (30, 50)
+    np.testing.assert_array_equal(figures._unpacked(packed), rgba[..., :3])
+    lookup = figures._PaletteLookup(palette)
+    got = lookup(packed.ravel())
+    pixels = rgba[..., :3].reshape(-1, 3).astype(np.int64)
+    dist = ((pixels[:, None, :] - palette[None, :, :].astype(np.int64)) ** 2).sum(axis=2)
+    # a tie may go to either entry: the chosen one is at the least distance
+    np.testing.assert_array_equal(dist[np.arange(len(got)), got], dist.min(axis=1))
+    np.testing.assert_array_equal(lookup(packed.ravel()), got)  # the second call reads the table
