@@ -107,7 +107,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         check_run(directory, derived=FIGURES)
     lock = DirectoryLock(directory.absolute())
     lock.acquire(str(directory))
-    worker = FigureWorker.start()
+    worker = FigureWorker.start(processes=2)
     try:
         paths = render_all(directory, with_animation=not args.no_animation, worker=worker)
         if manifest is not None:

@@ -8,7 +8,6 @@ again without re-running.
 from __future__ import annotations
 
 import io
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -22,46 +21,38 @@ import numpy as np  # noqa: E402
 
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 from cosim.progress import shown_path, status_logger  # noqa: E402
-from cosim.recorder import read_results_csv  # noqa: E402
+from cosim.saved_run import Results, followed_element  # noqa: E402
 
 _log = status_logger(__name__)
 
 
-class Results:
-    """A saved run: columns by name, plus the run's metadata from summary.json.
+def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tuple[float, float, float, float],
+              gaps: tuple[float, float] = (0.0, 0.0), **kw: Any) -> tuple[plt.Figure, Any]:
+    """``plt.subplots`` with fixed margins and gaps in inches, in place of a layout engine.
 
-    ``table`` (names, rows) is the content of ``results.csv`` when the caller has it
-    in memory (``tentacle-cosim run`` does); otherwise the file is read.
+    ``margins`` = (left, right, bottom, top) and ``gaps`` = (between columns, between
+    rows) make room for the tick labels, axis labels and titles. Fixed, they cost
+    nothing at save time, where the constrained layout doubled the cost of a figure
+    (an extra pass that measures every label).
     """
-
-    def __init__(self, directory: Path, table: tuple[list[str], np.ndarray] | None = None) -> None:
-        self.directory = Path(directory)
-        self.names, self.data = table if table is not None else read_results_csv(self.directory)
-        summary_path = self.directory / "summary.json"
-        self.summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-        self.meta: dict[str, Any] = self.summary.get("meta", {})
-        self.t = self.data[:, 0]
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.data[:, 1 + self.names.index(name)]
-
-    def has(self, name: str) -> bool:
-        return name in self.names
+    fig, axes = plt.subplots(nrows, ncols, figsize=figsize, **kw)
+    (w, h), (left, right, bottom, top), (gap_x, gap_y) = figsize, margins, gaps
+    axes_w = (w - left - right - (ncols - 1) * gap_x) / ncols
+    axes_h = (h - bottom - top - (nrows - 1) * gap_y) / nrows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=gap_x / axes_w, hspace=gap_y / axes_h)
+    return fig, axes
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
     from cosim.recorder import write_atomic
 
     buffer = io.BytesIO()
-    fig.savefig(buffer, dpi=110)  # the constrained layout fills the figure: no "tight" pass
+    fig.savefig(buffer, dpi=110)  # fixed margins (_subplots): no layout or "tight" pass
     plt.close(fig)
     write_atomic(path, buffer.getvalue())
     _log.info("wrote %s", shown_path(path))
     return path
-
-
-def _element(meta: dict[str, Any]) -> tuple[int, int]:
-    return int(meta.get("arm", 1)), int(meta.get("element", 5))
 
 
 #: The start-up window shown apart (s): the contact forces and the gain settle within it, and the t = 0 sample
@@ -104,13 +95,13 @@ def _plain_ticks(ax: plt.Axes) -> None:
 
 def gain_figure(r: Results) -> plt.Figure:
     """Fig. 8: the scheduled gain k_i^j: the start-up (where it goes from v1 to v2) and the whole run."""
-    j, i = _element(r.meta)
+    j, i = followed_element(r.meta)
     k = r[f"controller.arm{j}.k[{i}]"]
     v1, v2 = r.meta.get("v1"), r.meta.get("v2")
     switch = r.summary.get("gain_switch_time_s")
     window = min(max(STARTUP_S, 4.0 * switch if switch else 0.0), float(r.t[-1]))
     refs = tuple(float(v) for v in (v1, v2) if v is not None)
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.4), width_ratios=[1, 1.5], layout="constrained")
+    fig, (ax0, ax1) = _subplots(1, 2, (10, 3.4), (0.75, 0.15, 0.5, 0.6), (0.8, 0.0), width_ratios=[1, 1.5])
     near = r.t <= window
     ax0.plot(r.t[near] * 1e3, k[near], lw=1.4, drawstyle="steps-post", gid="gain")
     ax1.plot(r.t, k, lw=1.2, gid="gain")
@@ -145,12 +136,12 @@ def fig_gain(r: Results, out: Path) -> Path:
 
 def errors_figure(r: Results) -> plt.Figure:
     """Fig. 9: e and de of the followed element, whole run and, on their own scales, after reaching."""
-    j, i = _element(r.meta)
+    j, i = followed_element(r.meta)
     e = r[f"controller.arm{j}.e[{i}]"] * 1e3
     de = r[f"controller.arm{j}.de[{i}]"] * 1e3
     t_s = _settled(r)
     late = r.t >= t_s
-    fig, axes = plt.subplots(2, 2, figsize=(11, 5.2), sharex="col", layout="constrained")
+    fig, axes = _subplots(2, 2, (11, 5.2), (0.8, 0.15, 0.5, 0.6), (0.85, 0.3), sharex="col")
     for row, (y, label, color) in enumerate(((e, f"$e_{i}^{j}$ [mrad]", "tab:blue"),
                                              (de, rf"$\dot e_{i}^{j}$ [mrad/s]", "tab:orange"))):
         ax_all, ax_late = axes[row]
@@ -178,7 +169,7 @@ def fig_errors(r: Results, out: Path) -> Path:
 
 
 def _phase_data(r: Results) -> tuple[np.ndarray, np.ndarray]:
-    j, i = _element(r.meta)
+    j, i = followed_element(r.meta)
     return r[f"controller.arm{j}.e[{i}]"] * 1e3, r[f"controller.arm{j}.de[{i}]"] * 1e3
 
 
@@ -201,12 +192,12 @@ def phase_figure(r: Results, label: str, number: int,
     the first line, ``s = de + sigma e`` against ``e``: there the lines are ``s = 0`` and
     ``s = (sigma - p) e``, apart at any scale, and the trajectory shows which one it slides on.
     """
-    j, i = _element(r.meta)
+    j, i = followed_element(r.meta)
     e, de = _phase_data(r)
     sigma = float(r.meta.get("sigma", 1.0))
     p = float(r.meta.get("p", 1.03))
     (x_lo, x_hi), (y_lo, y_hi) = limits if limits is not None else phase_limits(r)
-    fig, (ax, az) = plt.subplots(1, 2, figsize=(11, 4.8), layout="constrained")
+    fig, (ax, az) = _subplots(1, 2, (11, 4.8), (0.8, 0.15, 0.5, 0.6), (0.85, 0.0))
     ax.plot(e, de, lw=0.9, label="trajectory")
     ax.plot(e[0], de[0], "o", color="tab:green", label="start")
     xs = np.array([x_lo, x_hi])
@@ -262,7 +253,7 @@ def object_path_figure(r: Results, baseline: Results | None = None) -> plt.Figur
     runs = [(r, str(r.meta.get("controller", "run")), "tab:blue", 1.2)]
     if baseline is not None:
         runs.append((baseline, "conventional", "tab:orange", 1.0))
-    fig, (ax, ae) = plt.subplots(1, 2, figsize=(11.5, 4.3), width_ratios=[1.1, 1], layout="constrained")
+    fig, (ax, ae) = _subplots(1, 2, (11.5, 4.3), (0.75, 0.15, 0.5, 0.6), (0.85, 0.0), width_ratios=[1.1, 1])
     ax.plot(r["trajectory.object.x_d"], r["trajectory.object.z_d"], "k--", lw=1, label="desired")
     for run, name, color, lw in runs:
         ax.plot(run["plant.object.x"], run["plant.object.z"], lw=lw, color=color, gid=f"path_{name}",
@@ -312,7 +303,7 @@ def forces_figure(r: Results) -> plt.Figure:
     f_max = float(r.meta.get("f_max", 50.0))
     w = _startup(r)
     early, late = r.t <= w, r.t > w
-    fig, axes = plt.subplots(2, 2, figsize=(11, 5.6), sharex="col", width_ratios=[1, 2.2], layout="constrained")
+    fig, axes = _subplots(2, 2, (11, 5.6), (0.7, 0.15, 0.85, 0.6), (0.7, 0.3), sharex="col", width_ratios=[1, 2.2])
     colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
     handles = []
     drawn = False
@@ -359,7 +350,7 @@ def forces_figure(r: Results) -> plt.Figure:
     axes[1][0].set_xlim(0.0, w)
     axes[1][1].set_xlim(0.0, float(r.t[-1]))
     where = "red dotted lines" if drawn else "outside every panel's range"
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=len(handles), fontsize=8)
     fig.suptitle(f"contact forces on the object (limits +/-{f_max:g} N: {where})", fontsize=11)
     return fig
 
@@ -374,7 +365,7 @@ def mass_estimate_figure(r: Results) -> plt.Figure:
     m = r[MASS_ESTIMATE]
     true, nominal = r.meta.get("true_mass_kg"), r.meta.get("nominal_mass_kg")
     ref = float(true) if true is not None else float(np.median(m))
-    fig, (ax, ad) = plt.subplots(2, 1, figsize=(8.5, 5), sharex=True, height_ratios=[1.3, 1], layout="constrained")
+    fig, (ax, ad) = _subplots(2, 1, (8.5, 5), (0.8, 0.15, 0.5, 0.35), (0.0, 0.2), sharex=True, height_ratios=[1.3, 1])
     ax.plot(r.t, m, lw=1.4, label="estimate", gid="estimate")
     if true is not None and nominal is not None and math.isclose(float(true), float(nominal)):
         ax.axhline(float(true), color="k", ls=":", lw=1.2, label=f"true (plant) = nominal = {float(true):g} kg")

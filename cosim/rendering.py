@@ -1,14 +1,15 @@
-"""Which figures a run gets, and rendering them, on two processes where the machine has two cores.
+"""Which figures a run gets, and rendering them on worker processes where the machine has two cores.
 
 :mod:`cosim.figures` draws one figure from saved results; this module plans
 the figures of a run directory (a user's controller without ``e``/``de`` gets
 no phase portraits, a conventional-only run no DSMC portrait, ...) and renders
-them. Matplotlib draws on one core, so with a :class:`FigureWorker` (a second
-process, started before the simulations so that its imports cost nothing on
-the critical path) the animation and a share of the figures are rendered there
-while this process renders the rest. Either way every figure is the same file:
-the worker runs the same drawing code on the same rows.
-"""
+them. Matplotlib draws on one core, so a :class:`FigureWorker` of two processes,
+started before the simulations so that their imports are off the critical path,
+renders them: the figures of the main run alone (and the animation) while the
+baseline still runs (:func:`start_early`), the rest once it is saved
+(:func:`render_all`); the caller never imports matplotlib. Without a worker (one
+core, or a caller that does not ask) this process renders them all. Either way
+every figure is the same file: the workers run the same drawing code on the same rows."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import multiprocessing
 import os
 import signal
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -31,13 +32,18 @@ Tables = Mapping[Path, tuple[list[str], np.ndarray]]
 ANIMATION = "animation"
 
 
-def _runs(directory: Path, tables: Tables):
-    from cosim.figures import Results
+#: The figures drawn from the main run alone (no baseline): rendered while the baseline runs (:func:`start_early`).
+MAIN_RUN_ONLY = frozenset({"gain", "errors", "forces", "mass_estimate", ANIMATION})
+
+
+def _runs(directory: Path, tables: Tables, with_baseline: bool = True):
+    from cosim.saved_run import Results
 
     main = Results(directory, tables.get(directory))
     baseline_dir = directory / "conventional"
     base = None
-    if main.meta.get("controller", "dsmc") != "conventional" and (baseline_dir / "results.csv").exists():
+    if (with_baseline and main.meta.get("controller", "dsmc") != "conventional"
+            and (baseline_dir / "results.csv").exists()):
         base = Results(baseline_dir, tables.get(baseline_dir))
         base.meta = {**main.meta, **base.meta}
     return main, base
@@ -45,12 +51,12 @@ def _runs(directory: Path, tables: Tables):
 
 def figure_jobs(directory: Path, tables: Tables | None = None, with_animation: bool = True) -> list[str]:
     """The names of the figures :func:`render_job` renders for the run in ``directory``, in order."""
-    from cosim.figures import _element
     from cosim.metrics import MASS_ESTIMATE
+    from cosim.saved_run import followed_element
 
     main, base = _runs(Path(directory), tables or {})
     controller = main.meta.get("controller", "dsmc")
-    j, i = _element(main.meta)
+    j, i = followed_element(main.meta)
     jobs = []
     if main.has(f"controller.arm{j}.k[{i}]"):
         jobs.append("gain")
@@ -74,13 +80,17 @@ def figure_jobs(directory: Path, tables: Tables | None = None, with_animation: b
 
 
 def render_job(directory: Path, name: str, tables: Tables | None = None) -> Path:
-    """Render the figure ``name`` (one of :func:`figure_jobs`) of the run in ``directory``; its path."""
+    """Render the figure ``name`` (one of :func:`figure_jobs`) of the run in ``directory``; its path.
+
+    A figure of :data:`MAIN_RUN_ONLY` does not read the baseline (which may still be running).
+    """
     from cosim import figures as f
+    from cosim.saved_run import followed_element
 
     directory = Path(directory)
-    main, base = _runs(directory, tables or {})
+    main, base = _runs(directory, tables or {}, with_baseline=name not in MAIN_RUN_ONLY)
     out = directory / "figures"
-    j, i = f._element(main.meta)
+    j, i = followed_element(main.meta)
     has_errors = main.has(f"controller.arm{j}.e[{i}]") and main.has(f"controller.arm{j}.de[{i}]")
     limits = f.phase_limits(main, base) if base is not None and has_errors else None
     if name == "gain":
@@ -125,20 +135,27 @@ def usable_cores() -> int:
 
 
 class FigureWorker:
-    """A second process that renders a share of a run's figures (see the module docstring).
+    """Processes that render a run's figures (see the module docstring).
 
     Start it early (:meth:`start`, which returns None on a one-core machine), pass
     it to :func:`render_all`, and :meth:`close` it (also on an interruption).
+    With one process it renders a share of the figures and the caller the rest;
+    with ``processes >= 2`` it renders them all (the caller does not import matplotlib).
     """
 
-    def __init__(self) -> None:
-        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+    def __init__(self, processes: int = 1) -> None:
+        if not isinstance(processes, int) or processes < 1:
+            raise ValueError(f"processes: expected an integer >= 1, got {processes!r}")
+        self.processes = processes
+        self._pool = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=_worker_init)
-        self._warm: Future = self._pool.submit(_ready)
+        self._warm = [self._pool.submit(_ready) for _ in range(processes)]  # spawns them all now
 
     @classmethod
-    def start(cls) -> FigureWorker | None:
-        return cls() if usable_cores() >= 2 else None
+    def start(cls, processes: int = 1) -> FigureWorker | None:
+        """A worker of ``processes`` processes (at most the usable cores), or None on a one-core machine."""
+        cores = usable_cores()
+        return cls(min(processes, cores)) if cores >= 2 else None
 
     def submit(self, directory: Path, names: Sequence[str], tables: Tables) -> list[Future]:
         return [self._pool.submit(render_job, directory, name, dict(tables)) for name in names]
@@ -155,32 +172,66 @@ class FigureWorker:
                 process.join()
 
 
+def start_early(directory: Path, worker: FigureWorker, with_animation: bool = True,
+                tables: Tables | None = None) -> dict[str, Future]:
+    """Start rendering the figures of the main run alone (:data:`MAIN_RUN_ONLY`) on ``worker``, the animation first.
+
+    Called once the main run is saved and before its baseline runs, so that these
+    figures are drawn meanwhile; pass the result to :func:`render_all` as ``early``.
+    ``tables`` holds the main run's rows (``{directory: (names, rows)}``) when the
+    caller has them.
+    """
+    directory = Path(directory)
+    mine = {directory: tables[directory]} if tables and directory in tables else {}
+    jobs = [n for n in figure_jobs(directory, mine, with_animation) if n in MAIN_RUN_ONLY]
+    jobs.sort(key=lambda n: n != ANIMATION)  # the longest first
+    _log.info("rendering %d figures of this run while the baseline runs ...", len(jobs))
+    return dict(zip(jobs, worker.submit(directory, jobs, mine), strict=True))
+
+
 def render_all(directory: Path, with_animation: bool = True, tables: Tables | None = None,
-               timer: PhaseTimer | None = None, worker: FigureWorker | None = None) -> list[Path]:
+               timer: PhaseTimer | None = None, worker: FigureWorker | None = None,
+               early: Mapping[str, Future] | None = None) -> list[Path]:
     """Render every figure of the run saved in ``directory`` into ``directory/figures`` (and the animation).
 
     ``tables`` maps a run directory (``directory``, ``directory/conventional``) to
     the rows of its ``results.csv`` when the caller holds them (else each file is
     read once here); ``timer`` gets the phase ``figures``; with ``worker``, the animation and
-    about half of the rest are rendered in that process meanwhile.
+    about half of the rest are rendered in that process meanwhile. ``early`` are the
+    figures :func:`start_early` gave ``worker``: those it has not begun are rendered
+    here, the others awaited. On an error or an interruption the worker is ended
+    (nothing of it writes into ``directory`` afterwards).
     """
     from cosim.recorder import read_results_csv
 
     directory = Path(directory)
     timer = timer or PhaseTimer()
-    with timer.phase("figures"):
-        tables = dict(tables or {})
-        for run in (directory, directory / "conventional"):  # read once, not once per figure
-            if run not in tables and (run / "results.csv").is_file():
-                tables[run] = read_results_csv(run)
-        jobs = figure_jobs(directory, tables, with_animation)
-        _log.info("rendering %d figures%s ...", len(jobs), " on 2 processes" if worker else "")
-        if worker is None:
-            return [render_job(directory, name, tables) for name in jobs]
-        # The animation costs about two figures: the worker takes it and every third of the others.
-        theirs = [n for n in jobs if n == ANIMATION] + [n for k, n in enumerate(jobs) if n != ANIMATION and k % 3 == 2]
-        futures = dict(zip(theirs, worker.submit(directory, theirs, tables), strict=True))
-        paths = {name: render_job(directory, name, tables) for name in jobs if name not in futures}
-        for name, fut in futures.items():
-            paths[name] = fut.result()
-        return [paths[name] for name in jobs]
+    try:
+        with timer.phase("figures"):
+            tables = dict(tables or {})
+            for run in (directory, directory / "conventional"):  # read once, not once per figure
+                if run not in tables and (run / "results.csv").is_file():
+                    tables[run] = read_results_csv(run)
+            jobs = figure_jobs(directory, tables, with_animation)
+            # the early figures the worker has not begun are rendered here (it is still busy with the others)
+            futures = {name: fut for name, fut in (early or {}).items() if name in jobs and not fut.cancel()}
+            rest = [n for n in jobs if n not in futures]
+            where = "" if worker is None else f" on {max(worker.processes, 2)} processes"
+            _log.info("rendering %d figures%s ...", len(rest), where)
+            if worker is not None and worker.processes >= 2:
+                futures.update(zip(rest, worker.submit(directory, rest, tables), strict=True))
+            elif worker is not None and all(fut.done() for fut in futures.values()):
+                # An idle worker: it takes the animation and every third of the others.
+                theirs = ([n for n in rest if n == ANIMATION]
+                          + [n for k, n in enumerate(rest) if n != ANIMATION and k % 3 == 2])
+                futures.update(zip(theirs, worker.submit(directory, theirs, tables), strict=True))
+            paths = {name: render_job(directory, name, tables) for name in jobs if name not in futures}
+            names = {fut: name for name, fut in futures.items()}
+            for fut in as_completed(names):  # the worker's status lines, as its figures are done
+                paths[names[fut]] = fut.result()
+                _log.info("wrote %s", shown_path(paths[names[fut]]))
+            return [paths[name] for name in jobs]
+    except BaseException:
+        if worker is not None:
+            worker.close(wait=False)
+        raise

@@ -6,10 +6,11 @@ Data path: scenario -> plant FMU (built, cached) -> master <-> blocks
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -508,9 +509,10 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     baseline is interrupted. Interrupted before the first step, nothing is
     written and :class:`~cosim.interrupt.Interrupted` is raised.
 
-    ``figure_worker=True`` renders a share of the figures in a second process
-    (:class:`cosim.rendering.FigureWorker`, started before the build so that its
-    imports overlap the simulations). It is started with ``spawn``, which imports
+    ``figure_worker=True`` renders the figures in two worker processes
+    (:class:`cosim.rendering.FigureWorker`, started before the build so that their
+    imports overlap the simulations; the main run's own figures are drawn while the
+    baseline runs). They are started with ``spawn``, which imports
     the caller's ``__main__`` again: the CLI asks for it; a script that does should
     guard its entry point with ``if __name__ == "__main__":``.
     """
@@ -522,7 +524,7 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     if figures and figure_worker:
         from cosim.rendering import FigureWorker
 
-        worker = FigureWorker.start()  # its imports overlap the build and the simulations
+        worker = FigureWorker.start(processes=2)  # their imports overlap the build and the simulations
     try:
         summary = _run_scenario(scn, out, kind, show_progress, figures, stop, timer, tables, worker)
     except BaseException:
@@ -539,7 +541,8 @@ def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figu
                   worker: Any) -> dict[str, Any]:
     from cosim.outdir import RunDirectory
 
-    with RunDirectory(Path(out)) as target:
+    # On an error the worker is ended first: it writes nothing into the directory RunDirectory then removes.
+    with RunDirectory(Path(out)) as target, _ended_on_error(worker):
         work = target.path
         try:
             with stop.immediate(), timer.phase("build"):
@@ -563,11 +566,17 @@ def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figu
         summary = save_run(work, result, asm.meta, scn, spec, timer=timer, tables=tables)
         summary[f"reach_time_{label}_s"] = summary.get("reach_time_s")
         del result, asm
+        baseline_follows = kind != "conventional" and scn.data["controller"]["compare_conventional"]
+        early = None  # the figures of this run alone, rendered by the worker while the baseline runs
+        if figures and has_data and worker is not None and stop.signame is None and baseline_follows:
+            from cosim.rendering import start_early
+
+            early = start_early(work, worker, bool(scn.data["output"]["animation"]), tables)
         what = None  # what a signal cut short, if anything
         if stop.signame is not None:
             what = (f"the {name} run stopped at t = {summary['simulated_time_s']:.3f} s" if not summary["completed"]
                     else f"the {name} run is complete, nothing after it was done")
-        elif kind != "conventional" and scn.data["controller"]["compare_conventional"]:
+        elif baseline_follows:
             summary.update(_run_baseline(scn, fmu, configs, spec, work, show_progress, stop, timer, tables))
             baseline = summary["conventional"]
             if baseline is None:
@@ -582,12 +591,13 @@ def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figu
             try:
                 with stop.immediate():
                     render_all(work, with_animation=bool(scn.data["output"]["animation"]), tables=tables,
-                               timer=timer, worker=worker)
+                               timer=timer, worker=worker, early=early)
                 figures_done = True
             except Interrupted:
-                shutil.rmtree(work / "figures", ignore_errors=True)
-                (work / "animation.gif").unlink(missing_ok=True)
+                _discard_figures(work, worker)
                 what = f"the runs are complete, the figures were not rendered ('tentacle-cosim plot {out}' does)"
+        elif early is not None:  # not rendered after all: what the worker drew meanwhile goes
+            _discard_figures(work, worker)
         summary["interrupted"] = what is not None
         if what is not None:
             summary["interrupted_by"] = stop.signame
@@ -597,6 +607,28 @@ def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figu
         write_json(work / "summary.json", summary)
         target.commit()
     return summary
+
+
+@contextlib.contextmanager
+def _ended_on_error(worker: Any) -> Iterator[None]:
+    """End ``worker`` at once when the block raises (it may be drawing into a directory about to go)."""
+    try:
+        yield
+    except BaseException:
+        if worker is not None:
+            worker.close(wait=False)
+        raise
+
+
+def _discard_figures(work: Path, worker: Any) -> None:
+    """Remove the figures and the animation from ``work``, after ending ``worker`` (it may be drawing them)."""
+    from cosim.outdir import remove_temporaries
+
+    if worker is not None:
+        worker.close(wait=False)
+    shutil.rmtree(work / "figures", ignore_errors=True)
+    (work / "animation.gif").unlink(missing_ok=True)
+    remove_temporaries(work)
 
 
 def _run_baseline(scn: Scenario, fmu: Path, configs: BlockConfigs, spec: MetricSpec, work: Path,

@@ -1,4 +1,4 @@
-"""Checks on matplotlib figures shared by the figure tests: labels that overlap."""
+"""Checks on matplotlib figures shared by the figure tests: labels that overlap, or reach past the edge."""
 
 from __future__ import annotations
 
@@ -42,3 +42,15 @@ def assert_no_overlapping_labels(fig: plt.Figure, shrink: float = 1.0) -> None:
     assert not clashes, "overlapping labels: " + "; ".join(clashes[:5])
 
 
+
+
+def assert_labels_inside(fig: plt.Figure) -> None:
+    """Every label and legend lies within the figure: fixed margins clip nothing."""
+    boxes = _texts(fig)
+    renderer = fig.canvas.get_renderer()
+    legends = [*fig.legends, *(ax.get_legend() for ax in fig.axes)]
+    boxes += [(f"legend {k}", leg.get_window_extent(renderer)) for k, leg in enumerate(legends) if leg is not None]
+    edge = fig.bbox
+    outside = [name for name, b in boxes
+               if b.x0 < edge.x0 - 0.5 or b.y0 < edge.y0 - 0.5 or b.x1 > edge.x1 + 0.5 or b.y1 > edge.y1 + 0.5]
+    assert not outside, "past the figure's edge: " + "; ".join(outside[:5])

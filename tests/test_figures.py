@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from figure_util import assert_no_overlapping_labels  # noqa: E402
+from figure_util import assert_labels_inside, assert_no_overlapping_labels  # noqa: E402
 
 from cosim import figures, rendering  # noqa: E402
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
@@ -95,7 +95,7 @@ def test_every_figure_of_the_default_run_is_written(paper_run):
     assert len(rendering.render_all(paper_run, with_animation=False)) == 6
 
 
-def test_no_figure_of_a_run_has_overlapping_labels(paper_run, estimated_run):
+def test_no_figure_of_a_run_has_overlapping_or_clipped_labels(paper_run, estimated_run):
     main, base = _results(paper_run)
     limits = figures.phase_limits(main, base)
     est = figures.Results(estimated_run)
@@ -104,6 +104,7 @@ def test_no_figure_of_a_run_has_overlapping_labels(paper_run, estimated_run):
                 figures.object_path_figure(main, base), figures.forces_figure(main),
                 figures.mass_estimate_figure(est)):
         assert_no_overlapping_labels(fig)
+        assert_labels_inside(fig)
         plt.close(fig)
 
 
@@ -307,3 +308,25 @@ def test_gif_palette_lookup_is_the_nearest_entry_for_packed_pixels():
     # a tie may go to either entry: the chosen one is at the least distance
     np.testing.assert_array_equal(dist[np.arange(len(got)), got], dist.min(axis=1))
     np.testing.assert_array_equal(lookup(packed.ravel()), got)  # the second call reads the table
+
+
+@pytest.mark.parametrize("processes", [1, 2])
+def test_figures_from_the_workers_are_the_files_drawn_here(paper_run, tmp_path, processes):
+    """The CLI's way (the main run's figures begun early, the rest after the baseline) writes the same bytes."""
+    import shutil
+
+    here, there = tmp_path / "here", tmp_path / "there"
+    for d in (here, there):
+        shutil.copytree(paper_run, d, ignore=shutil.ignore_patterns("figures"))
+    drawn_here = rendering.render_all(here, with_animation=False)
+    worker = rendering.FigureWorker(processes)
+    try:
+        early = rendering.start_early(there, worker, with_animation=False)
+        assert set(early) == {"gain", "errors", "forces"}  # the figures of the main run alone
+        drawn_there = rendering.render_all(there, with_animation=False, worker=worker, early=early)
+    finally:
+        worker.close()
+    assert [p.name for p in drawn_there] == [p.name for p in drawn_here]
+    for a, b in zip(drawn_here, drawn_there, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert not [p for p in there.rglob(".*")]  # no temporaries left
