@@ -13,6 +13,7 @@ every figure is the same file: the workers run the same drawing code on the same
 
 from __future__ import annotations
 
+import concurrent.futures
 import multiprocessing
 import os
 import signal
@@ -150,6 +151,7 @@ class FigureWorker:
         self._pool = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=_worker_init)
         self._warm = [self._pool.submit(_ready) for _ in range(processes)]  # spawns them all now
+        self._submitted: list[Future] = []
 
     @classmethod
     def start(cls, processes: int = 1) -> FigureWorker | None:
@@ -158,18 +160,22 @@ class FigureWorker:
         return cls(min(processes, cores)) if cores >= 2 else None
 
     def submit(self, directory: Path, names: Sequence[str], tables: Tables) -> list[Future]:
-        return [self._pool.submit(render_job, directory, name, dict(tables)) for name in names]
+        futures = [self._pool.submit(render_job, directory, name, dict(tables)) for name in names]
+        self._submitted += futures
+        return futures
 
     def close(self, wait: bool = True) -> None:
-        """End the worker: when idle after its last figure (``wait``), or at once (an interruption, an error)."""
+        """End the worker: after its last figure (``wait``), or at once (an interruption, an error)."""
         processes = list((self._pool._processes or {}).values())
+        if wait:
+            concurrent.futures.wait(self._submitted)
         self._pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
-            if wait:
-                process.join(timeout=5.0)
-            if process.is_alive():  # busy (it ignores SIGTERM: the parent decides)
-                process.kill()
-                process.join()
+            # Every figure is written (renamed into place) before its future is done, so an idle worker holds
+            # nothing: ended at once, not after its interpreter's teardown (0.1-0.2 s, measured). A busy one
+            # ignores SIGTERM (the parent decides), so it is killed too.
+            process.kill()
+            process.join()
 
 
 def start_early(directory: Path, worker: FigureWorker, with_animation: bool = True,
