@@ -56,6 +56,7 @@ __all__ = [
     "chain_points",
     "describe",
     "evaluate_layout",
+    "min_clearances",
     "offset_start",
     "path_start_posture",
     "periodic_start",
@@ -235,9 +236,15 @@ def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     0 where they intersect (a proper crossing, by the signs of the four
     orientation tests); otherwise the least of the four point-to-segment distances.
     """
-    a0x, a0z, b0x, b0z = a0[..., 0], a0[..., 1], b0[..., 0], b0[..., 1]
-    ux, uz = a1[..., 0] - a0x, a1[..., 1] - a0z
-    vx, vz = b1[..., 0] - b0x, b1[..., 1] - b0z
+    return _segment_distances_xz(a0[..., 0], a0[..., 1], a1[..., 0], a1[..., 1],
+                                 b0[..., 0], b0[..., 1], b1[..., 0], b1[..., 1])
+
+
+def _segment_distances_xz(a0x: np.ndarray, a0z: np.ndarray, a1x: np.ndarray, a1z: np.ndarray, b0x: np.ndarray,
+                          b0z: np.ndarray, b1x: np.ndarray, b1z: np.ndarray) -> np.ndarray:
+    """:func:`segment_distances` by components."""
+    ux, uz = a1x - a0x, a1z - a0z
+    vx, vz = b1x - b0x, b1z - b0z
     wx, wz = b0x - a0x, b0z - a0z
     # Orientation tests: b0, b1 against the line of a; a0, a1 against the line of b.
     d1 = ux * wz - uz * wx
@@ -252,6 +259,88 @@ def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     np.minimum(best, _point_segment_sq(b0x, b0z, a0x, a0z, ux, uz, uu), out=best)
     np.minimum(best, _point_segment_sq(b1x, b1z, a0x, a0z, ux, uz, uu), out=best)
     return np.where(crossing, 0.0, np.sqrt(best))
+
+
+#: Every this many rows of a path, all pairs are computed for the first bound of :func:`_min_pair_distance`.
+_BOUND_STRIDE = 64
+#: Slack (m) of the pruning test: far above the rounding of the midpoint bound (~1e-16 m), so no pair
+#: that could hold the minimum is left out.
+_BOUND_SLACK = 1e-9
+#: Candidate pairs computed at a time (their temporaries stay in cache).
+_CHUNK = 16384
+
+
+def _joints_xz(q: np.ndarray, base: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`chain_points` of a path ``(T, n)`` as contiguous ``x, z`` arrays of shape ``(n + 1, T)``."""
+    pts = chain_points(q, base, delta)
+    return np.ascontiguousarray(pts[..., 0].T), np.ascontiguousarray(pts[..., 1].T)
+
+
+def _min_pair_distance(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], i: np.ndarray,
+                       k: np.ndarray, delta: float) -> float:
+    """:func:`segment_distances` of the elements ``i`` of chain ``a`` and ``k`` of ``b``, minimized over rows and pairs.
+
+    ``a, b`` are joint positions ``x, z`` of shape ``(n + 1, T)`` (:func:`_joints_xz`),
+    every element ``delta`` long. The result is the minimum of
+    :func:`segment_distances` over those pairs in all ``T`` rows, by the same
+    arithmetic, without computing all of them (branch and bound): the pairs of
+    every ``_BOUND_STRIDE``-th row give an upper bound ``ub`` of the minimum; two
+    elements whose midpoints are ``m_a, m_b`` are at least ``|m_a - m_b| - delta``
+    apart (each point of an element lies within ``delta / 2`` of its midpoint), so
+    only the pairs with ``|m_a - m_b| < ub + delta`` can be nearer than ``ub``, and
+    only those are computed.
+    """
+    (ax, az), (bx, bz) = a, b
+    sub = slice(None, None, _BOUND_STRIDE)
+    best = float(_segment_distances_xz(ax[i, sub], az[i, sub], ax[i + 1, sub], az[i + 1, sub],
+                                       bx[k, sub], bz[k, sub], bx[k + 1, sub], bz[k + 1, sub]).min())
+    # Twice the midpoints, and the squared distances between them for every pair: (pairs, T).
+    mx_a, mz_a = ax[:-1] + ax[1:], az[:-1] + az[1:]
+    mx_b, mz_b = (mx_a, mz_a) if b is a else (bx[:-1] + bx[1:], bz[:-1] + bz[1:])
+    dx, dz = mx_a[i], mz_a[i]
+    dx -= mx_b[k]
+    dz -= mz_b[k]
+    dx *= dx
+    dz *= dz
+    dx += dz
+    reach = 2.0 * (best + abs(delta) + _BOUND_SLACK)
+    pair, rows = np.nonzero(dx < reach * reach)
+    n_rows = ax.shape[1]
+    at_a, at_b = i[pair] * n_rows + rows, k[pair] * n_rows + rows  # flat indices of the elements' first joints
+    ax, az, bx, bz = (c.ravel() for c in (ax, az, bx, bz))
+    for lo in range(0, rows.size, _CHUNK):
+        ia, kb = at_a[lo:lo + _CHUNK], at_b[lo:lo + _CHUNK]
+        ia1, kb1 = ia + n_rows, kb + n_rows  # the elements' second joints
+        near = _segment_distances_xz(ax.take(ia), az.take(ia), ax.take(ia1), az.take(ia1),
+                                     bx.take(kb), bz.take(kb), bx.take(kb1), bz.take(kb1))
+        best = min(best, float(near.min()))
+    return best
+
+
+def min_clearances(q: np.ndarray, bases: np.ndarray, delta: float) -> tuple[float, float]:
+    """The least :func:`self_clearance` and :func:`arm_distance` over a path ``q`` of shape ``(T, n_arms, n)`` (m).
+
+    The same values as ``min_j self_clearance(q[:, j], bases[j], delta).min()`` and
+    the least ``arm_distance(...).min()`` over the pairs of arms (the same pairs,
+    the same arithmetic), found without computing every pair of elements at every
+    sample (:func:`_min_pair_distance`): several times faster on a run's path.
+    ``inf`` where there is no pair (arms of fewer than 3 elements; one arm).
+    """
+    q = np.asarray(q, dtype=float)
+    bases = np.asarray(bases, dtype=float)
+    if q.ndim != 3 or q.shape[0] == 0 or bases.shape != (q.shape[1], 2):
+        raise LayoutError(f"min_clearances: expected q of shape (T >= 1, n_arms, n) and bases (n_arms, 2), "
+                          f"got {q.shape} and {bases.shape}")
+    n_arms, n = q.shape[1], q.shape[2]
+    joints = [_joints_xz(q[:, j], bases[j], delta) for j in range(n_arms)]
+    i, k = (g.ravel() for g in np.indices((n, n)))
+    apart = k >= i + 2
+    clearance = math.inf
+    if apart.any():
+        clearance = min(_min_pair_distance(c, c, i[apart], k[apart], delta) for c in joints)
+    arms = min((_min_pair_distance(joints[a], joints[c], i, k, delta)
+                for a in range(n_arms) for c in range(a + 1, n_arms)), default=math.inf)
+    return clearance, arms
 
 
 def self_clearance(q: np.ndarray, base: np.ndarray, delta: float) -> np.ndarray:
@@ -311,16 +400,14 @@ def posture_report(q: np.ndarray, bases: np.ndarray, delta: float) -> PostureRep
     """Check a joint path ``q`` of shape ``(T, n_arms, n)`` against the bases ``(n_arms, 2)``."""
     q = np.asarray(q, dtype=float)
     bases = np.asarray(bases, dtype=float)
-    k, n = q.shape[1], q.shape[2]
-    clearance = min(float(self_clearance(q[:, j], bases[j], delta).min()) for j in range(k))
-    arms = [float(arm_distance(q[:, a], bases[a], q[:, b], bases[b], delta).min())
-            for a in range(k) for b in range(a + 1, k)]
+    n = q.shape[2]
+    clearance, arms = min_clearances(q, bases, delta)
     tips = chain_points(q, bases[None], delta)[..., -1, :]
     reach = np.linalg.norm(tips - bases[None], axis=-1).max() / (n * delta)
     return PostureReport(
         max_relative_angle_rad=float(np.abs(relative_angles(q)).max()) if n > 1 else 0.0,
         min_self_clearance_m=clearance,
-        min_arm_distance_m=min(arms) if arms else math.inf,
+        min_arm_distance_m=arms,
         min_singular_value_m=float(jacobian_singular_values(q, delta)[..., -1].min()),
         max_reach=float(reach),
     )

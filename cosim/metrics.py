@@ -119,12 +119,9 @@ def cycle_max(t: np.ndarray, err: np.ndarray, period: float, cycle: int) -> floa
     return float(err[sel].max())
 
 
-_CHUNK = 512
-
-
 def posture_metrics(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[str, float | None]:
     """Relative angles and clearances of the plant's arms over the run (:mod:`controllers.layout`)."""
-    from controllers.layout import arm_distance, relative_angles, self_clearance
+    from controllers.layout import min_clearances, relative_angles
 
     n = spec.n_segments
     q = np.stack([np.column_stack([_col(names, data, f"plant.arm{j}.q[{i}]") for i in range(1, n + 1)])
@@ -134,15 +131,9 @@ def posture_metrics(names: Sequence[str], data: np.ndarray, spec: MetricSpec) ->
         "min_self_clearance_m": None, "min_arm_distance_m": None,
     }
     if len(spec.bases) == spec.n_arms:
-        bases = np.asarray(spec.bases, dtype=float)
-        clear, apart = [], []
-        for lo in range(0, len(q), _CHUNK):  # chunks that stay in cache: 3-4x faster than all rows at once
-            qc = q[lo:lo + _CHUNK]
-            clear += [float(self_clearance(qc[:, j], bases[j], spec.delta).min()) for j in range(spec.n_arms)]
-            apart += [float(arm_distance(qc[:, a], bases[a], qc[:, b], bases[b], spec.delta).min())
-                      for a in range(spec.n_arms) for b in range(a + 1, spec.n_arms)]
-        out["min_self_clearance_m"] = min(clear) if n > 2 else None
-        out["min_arm_distance_m"] = min(apart) if apart else None
+        clearance, apart = min_clearances(q, np.asarray(spec.bases, dtype=float), spec.delta)
+        out["min_self_clearance_m"] = clearance if n > 2 else None
+        out["min_arm_distance_m"] = apart if spec.n_arms > 1 else None
     return out
 
 
