@@ -306,11 +306,49 @@ def plant_parameters(scn: Scenario, configs: BlockConfigs) -> dict[str, float]:
     return params
 
 
+#: The modules whose code computes the periodic start: a change in any of them makes a new cache entry.
+_PERIODIC_START_CODE = ("controllers.layout", "controllers.trajectory", "controllers.compiled", "fmu_plant.cache")
+
+
 @functools.lru_cache(maxsize=16)
 def _cached_periodic_start(traj_cfg: Any, bend: tuple[int, ...]) -> np.ndarray:
-    from controllers.layout import periodic_start
+    """:func:`controllers.layout.periodic_start` of ``traj_cfg``, once per process and kept in the build cache.
 
-    return periodic_start(traj_cfg, bend)
+    The entry (``layout/periodic-start-KEY.json``) is keyed by every field of the
+    configuration, the bends, the code that computes it and the versions of
+    CasADi (IPOPT) and NumPy; an absent, corrupt or malformed entry is computed
+    again (and stored again).
+    """
+    from controllers.layout import periodic_start
+    from fmu_plant.cache import cache_root, load_json_entry, store_json_entry
+
+    path = cache_root() / "layout" / f"periodic-start-{periodic_start_key(traj_cfg, bend)}.json"
+    stored = load_json_entry(path)
+    if stored is not None:
+        try:
+            q = np.array(stored, dtype=float)
+        except (TypeError, ValueError):
+            q = None
+        if q is not None and q.shape == (traj_cfg.n_arms, traj_cfg.n_segments) and np.all(np.isfinite(q)):
+            return q
+    q = periodic_start(traj_cfg, bend)
+    store_json_entry(path, q.tolist())
+    return q
+
+
+def periodic_start_key(traj_cfg: Any, bend: tuple[int, ...]) -> str:
+    """The build-cache key of the periodic start of ``traj_cfg`` with ``bend`` (see :func:`_cached_periodic_start`)."""
+    import importlib
+    import json
+
+    import casadi
+
+    from fmu_plant.cache import content_key
+
+    code = [Path(importlib.import_module(name).__file__).read_bytes() for name in _PERIODIC_START_CODE]
+    config = json.dumps(traj_cfg.to_dict(), sort_keys=True)
+    return content_key(["periodic-start-v1", config, json.dumps([int(b) for b in bend]), casadi.__version__,
+                        np.__version__, *code])
 
 
 def _bases(cfg: Any) -> np.ndarray:

@@ -16,6 +16,7 @@ file's extent) and then recorded.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import shutil
@@ -194,6 +195,12 @@ def _structure_problem(path: Path) -> str | None:
     size = path.stat().st_size
     if size == 0:
         return "empty file"
+    if path.suffix == ".json":
+        try:
+            json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            return f"not valid JSON ({exc})"
+        return None
     if path.suffix == ".fmu":
         try:
             with zipfile.ZipFile(path) as z:
@@ -261,3 +268,40 @@ def verify_entries(kind: str) -> None:
         for path in sorted(directory.iterdir()):
             if path.is_file() and not path.name.startswith(".") and path.suffix in (".so", ".dylib", ".dll", ".fmu"):
                 entry_valid(path)
+
+
+# -- small computed values (JSON) ----------------------------------------------------
+
+
+def load_json_entry(path: Path) -> object | None:
+    """The value stored in the cache entry ``path`` (JSON), or None when absent or corrupt (then removed)."""
+    path = Path(path)
+    if not entry_valid(path):
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+
+
+def store_json_entry(path: Path, value: object) -> None:
+    """Write ``value`` as JSON into the cache entry ``path`` and record it, atomically; best effort.
+
+    Floats are written by ``repr`` (they read back bit for bit). A cache that
+    cannot be written leaves the value uncached: it is computed again next time.
+    """
+    path = Path(path)
+    text = json.dumps(value, allow_nan=False)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        return
+    record_entry(path)
