@@ -78,6 +78,13 @@ def compiler() -> str:
 HIDDEN_FLAGS = ("-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=", "-Wl,-Bsymbolic")
 
 
+def compile_flags(opt: str = "-O2", *, hidden: bool = False, extra_flags: Iterable[str] = ()) -> list[str]:
+    """The compiler flags of :func:`compile_shared` (part of the cache keys of what it builds)."""
+    flags = [opt, "-shared", "-fPIC", "-std=c99"]
+    flags += list(HIDDEN_FLAGS) if hidden else ["-fvisibility=default"]
+    return flags + list(extra_flags)
+
+
 def compile_shared(
     sources: list[Path],
     output: Path,
@@ -97,9 +104,7 @@ def compile_shared(
     output.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=output.parent)
     os.close(fd)
-    cmd = [compiler(), opt, "-shared", "-fPIC", "-std=c99"]
-    cmd += list(HIDDEN_FLAGS) if hidden else ["-fvisibility=default"]
-    cmd += list(extra_flags)
+    cmd = [compiler(), *compile_flags(opt, hidden=hidden, extra_flags=extra_flags)]
     cmd += [f"-I{d}" for d in include_dirs]
     cmd += [str(s) for s in sources] + ["-o", tmp, "-lm"]
     kib = sum(Path(s).stat().st_size for s in sources) / 1024
