@@ -33,7 +33,9 @@ from fmu_plant.cache import (
     content_key,
     copy_out,
     entry_valid,
+    load_json_entry,
     record_entry,
+    store_json_entry,
 )
 from fmu_plant.model import ModelSpec, PlantModel
 from fmu_plant.variables import (
@@ -270,6 +272,13 @@ def build_fmu(
     if fmi_version == "3" and not resources.files("fmu_plant").joinpath("c", "fmi3_wrapper.c").is_file():
         raise BuildError("FMI 3.0 export is not available yet in this version")
     started = time.perf_counter()
+    recipe = cache_root() / "fmu" / f"recipe-{recipe_key(spec, fmi_version, extra_flags)}.json"
+    if not force:
+        cached_path = _cached_by_recipe(recipe)
+        if cached_path is not None:
+            if output is not None:
+                output = copy_out(cached_path, output)
+            return BuiltFmu(output or cached_path, spec, fmi_version, True, time.perf_counter() - started)
     model = PlantModel(spec)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -310,9 +319,46 @@ def build_fmu(
             _zip_fmu(cached_path, md, lib, tmp, sources, fmi_version)
             record_entry(cached_path)
             _log.info("plant FMU: packaged %s in %.1f s", cached_path.name, time.perf_counter() - started)
+    store_json_entry(recipe, {"fmu": cached_path.name})
     if output is not None:
         output = copy_out(cached_path, output)
     return BuiltFmu(output or cached_path, spec, fmi_version, cached, time.perf_counter() - started)
+
+
+def recipe_key(spec: ModelSpec, fmi_version: str, extra_flags: tuple[str, ...] = ()) -> str:
+    """A key of everything the plant FMU of ``spec`` is made from, computed without building the model.
+
+    Every file of the ``fmu_plant`` package (the model, its variable table, the
+    renderers, the C core and wrappers), the build settings and the versions of
+    CasADi (its code generator), NumPy and fmpy (the FMI headers). It names a
+    small entry ``fmu/recipe-KEY.json`` that points to the FMU built from it,
+    so that a cache hit skips the model's construction and code generation
+    (which the FMU's own content key needs).
+    """
+    import fmpy
+    import numpy
+
+    parts = ["plant-recipe-v1", fmi_version, repr(spec), platform_folder(fmi_version), *HIDDEN_FLAGS,
+             *STRICT_FLAGS, *extra_flags, ca.__version__, numpy.__version__, fmpy.__version__]
+    return content_key(parts + package_files(Path(__file__).resolve().parent))
+
+
+def package_files(package: Path) -> list[str | bytes]:
+    """Name and content of every file under ``package`` (sorted; no ``__pycache__``), for a cache key."""
+    parts: list[str | bytes] = []
+    for path in sorted(p for p in package.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+        parts += [path.relative_to(package).as_posix(), path.read_bytes()]
+    return parts
+
+
+def _cached_by_recipe(recipe: Path) -> Path | None:
+    """The cached FMU the entry ``recipe`` points to, when both are intact; None otherwise."""
+    stored = load_json_entry(recipe)
+    name = stored.get("fmu") if isinstance(stored, dict) else None
+    if not isinstance(name, str) or Path(name).name != name or not name.endswith(".fmu"):
+        return None
+    path = cache_root() / "fmu" / name
+    return path if entry_valid(path) else None
 
 
 def _zip_fmu(path: Path, model_description: str, lib: Path, src_dir: Path, sources: list[str],
