@@ -80,3 +80,26 @@ def test_the_recipe_changes_with_every_input(tmp_path):
         path.write_bytes(original)
     (copy / "c" / "extra.h").write_text("/* a new file */\n")
     assert package_files(copy) != package_files(package)
+
+
+def test_a_model_description_is_parsed_again_when_its_file_changes(plant_fmu, tmp_path):
+    import zipfile
+
+    from cosim.fmu_block import FmuSignalError, read_description
+
+    fmu = tmp_path / "plant.fmu"
+    shutil.copyfile(plant_fmu(), fmu)
+    first = read_description(fmu)
+    assert read_description(fmu) is first  # one parse per version of the file
+    with zipfile.ZipFile(plant_fmu()) as src, zipfile.ZipFile(tmp_path / "new.fmu", "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'description="', b'description="changed: ', 1)
+            dst.writestr(item, data)
+    (tmp_path / "new.fmu").replace(fmu)
+    changed = read_description(fmu)
+    assert changed is not first and changed.description.startswith("changed: ")
+    fmu.write_bytes(b"not a zip archive")
+    with pytest.raises(FmuSignalError, match="not a valid FMU"):
+        read_description(fmu)
