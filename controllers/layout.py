@@ -266,14 +266,25 @@ _BOUND_STRIDE = 64
 #: Slack (m) of the pruning test: far above the rounding of the midpoint bound (~1e-16 m), so no pair
 #: that could hold the minimum is left out.
 _BOUND_SLACK = 1e-9
-#: Candidate pairs computed at a time (their temporaries stay in cache).
-_CHUNK = 16384
+#: Rows of a path taken at a time by :func:`_min_pair_distance` (its temporaries stay in cache).
+_BLOCK = 1024
 
 
 def _joints_xz(q: np.ndarray, base: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`chain_points` of a path ``(T, n)`` as contiguous ``x, z`` arrays of shape ``(n + 1, T)``."""
-    pts = chain_points(q, base, delta)
-    return np.ascontiguousarray(pts[..., 0].T), np.ascontiguousarray(pts[..., 1].T)
+    """:func:`chain_points` of a path ``(T, n)`` as contiguous ``x, z`` arrays of shape ``(n + 1, T)``.
+
+    The same arithmetic as :func:`chain_points` (the same bits): the angles' cosines and
+    sines of ``q`` as given, summed from the base one element after the other.
+    """
+    q = np.asarray(q, dtype=float)
+    base = np.asarray(base, dtype=float)
+    out = []
+    for trig, b in ((np.cos, base[0]), (np.sin, base[1])):
+        joints = np.empty((q.shape[-1] + 1, q.shape[0]))
+        joints[0] = b
+        np.add(b, np.cumsum((delta * trig(q)).T, axis=0), out=joints[1:])
+        out.append(joints)
+    return out[0], out[1]
 
 
 def _min_pair_distance(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], i: np.ndarray,
@@ -288,31 +299,34 @@ def _min_pair_distance(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np
     elements whose midpoints are ``m_a, m_b`` are at least ``|m_a - m_b| - delta``
     apart (each point of an element lies within ``delta / 2`` of its midpoint), so
     only the pairs with ``|m_a - m_b| < ub + delta`` can be nearer than ``ub``, and
-    only those are computed.
+    only those are computed (``ub`` tightens as nearer pairs are found).
     """
     (ax, az), (bx, bz) = a, b
     sub = slice(None, None, _BOUND_STRIDE)
     best = float(_segment_distances_xz(ax[i, sub], az[i, sub], ax[i + 1, sub], az[i + 1, sub],
                                        bx[k, sub], bz[k, sub], bx[k + 1, sub], bz[k + 1, sub]).min())
-    # Twice the midpoints, and the squared distances between them for every pair: (pairs, T).
+    # Twice the midpoints of the elements, (n, T).
     mx_a, mz_a = ax[:-1] + ax[1:], az[:-1] + az[1:]
     mx_b, mz_b = (mx_a, mz_a) if b is a else (bx[:-1] + bx[1:], bz[:-1] + bz[1:])
-    dx, dz = mx_a[i], mz_a[i]
-    dx -= mx_b[k]
-    dz -= mz_b[k]
-    dx *= dx
-    dz *= dz
-    dx += dz
-    reach = 2.0 * (best + abs(delta) + _BOUND_SLACK)
-    pair, rows = np.nonzero(dx < reach * reach)
     n_rows = ax.shape[1]
-    at_a, at_b = i[pair] * n_rows + rows, k[pair] * n_rows + rows  # flat indices of the elements' first joints
-    ax, az, bx, bz = (c.ravel() for c in (ax, az, bx, bz))
-    for lo in range(0, rows.size, _CHUNK):
-        ia, kb = at_a[lo:lo + _CHUNK], at_b[lo:lo + _CHUNK]
-        ia1, kb1 = ia + n_rows, kb + n_rows  # the elements' second joints
-        near = _segment_distances_xz(ax.take(ia), az.take(ia), ax.take(ia1), az.take(ia1),
-                                     bx.take(kb), bz.take(kb), bx.take(kb1), bz.take(kb1))
+    fa, fb = (ax.ravel(), az.ravel()), (bx.ravel(), bz.ravel())
+    for lo in range(0, n_rows, _BLOCK):
+        hi = min(lo + _BLOCK, n_rows)
+        dx, dz = mx_a[i, lo:hi], mz_a[i, lo:hi]  # (pairs, rows of the block): squared distances of midpoints
+        dx -= mx_b[k, lo:hi]
+        dz -= mz_b[k, lo:hi]
+        dx *= dx
+        dz *= dz
+        dx += dz
+        reach = 2.0 * (best + abs(delta) + _BOUND_SLACK)
+        pair, rows = np.nonzero(dx < reach * reach)
+        if rows.size == 0:
+            continue
+        rows += lo
+        at_a, at_b = i[pair] * n_rows + rows, k[pair] * n_rows + rows  # flat indices of the first joints
+        next_a, next_b = at_a + n_rows, at_b + n_rows  # and of the second joints
+        near = _segment_distances_xz(fa[0].take(at_a), fa[1].take(at_a), fa[0].take(next_a), fa[1].take(next_a),
+                                     fb[0].take(at_b), fb[1].take(at_b), fb[0].take(next_b), fb[1].take(next_b))
         best = min(best, float(near.min()))
     return best
 

@@ -105,9 +105,9 @@ def cycle_repeat(t: np.ndarray, q: np.ndarray, period: float) -> float | None:
     cycles = int(math.floor((t[-1] - t[0]) / period + 1e-9))
     if cycles < 1:
         return None
-    at = [np.array([np.interp(t[0] + c * period, t, q[:, i]) for i in range(q.shape[1])])
-          for c in range(cycles + 1)]
-    return float(max(np.max(np.abs(at[c] - at[c - 1])) for c in range(1, cycles + 1)))
+    ends = t[0] + np.arange(cycles + 1) * period
+    at = np.array([np.interp(ends, t, q[:, i]) for i in range(q.shape[1])])  # (signals, cycles + 1)
+    return float(np.max(np.abs(np.diff(at, axis=1))))
 
 
 def cycle_max(t: np.ndarray, err: np.ndarray, period: float, cycle: int) -> float | None:
