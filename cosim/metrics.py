@@ -105,9 +105,9 @@ def cycle_repeat(t: np.ndarray, q: np.ndarray, period: float) -> float | None:
     cycles = int(math.floor((t[-1] - t[0]) / period + 1e-9))
     if cycles < 1:
         return None
-    at = [np.array([np.interp(t[0] + c * period, t, q[:, i]) for i in range(q.shape[1])])
-          for c in range(cycles + 1)]
-    return float(max(np.max(np.abs(at[c] - at[c - 1])) for c in range(1, cycles + 1)))
+    ends = t[0] + np.arange(cycles + 1) * period
+    at = np.array([np.interp(ends, t, q[:, i]) for i in range(q.shape[1])])  # (signals, cycles + 1)
+    return float(np.max(np.abs(np.diff(at, axis=1))))
 
 
 def cycle_max(t: np.ndarray, err: np.ndarray, period: float, cycle: int) -> float | None:
@@ -119,12 +119,9 @@ def cycle_max(t: np.ndarray, err: np.ndarray, period: float, cycle: int) -> floa
     return float(err[sel].max())
 
 
-_CHUNK = 512
-
-
 def posture_metrics(names: Sequence[str], data: np.ndarray, spec: MetricSpec) -> dict[str, float | None]:
     """Relative angles and clearances of the plant's arms over the run (:mod:`controllers.layout`)."""
-    from controllers.layout import arm_distance, relative_angles, self_clearance
+    from controllers.layout import min_clearances, relative_angles
 
     n = spec.n_segments
     q = np.stack([np.column_stack([_col(names, data, f"plant.arm{j}.q[{i}]") for i in range(1, n + 1)])
@@ -134,15 +131,9 @@ def posture_metrics(names: Sequence[str], data: np.ndarray, spec: MetricSpec) ->
         "min_self_clearance_m": None, "min_arm_distance_m": None,
     }
     if len(spec.bases) == spec.n_arms:
-        bases = np.asarray(spec.bases, dtype=float)
-        clear, apart = [], []
-        for lo in range(0, len(q), _CHUNK):  # chunks that stay in cache: 3-4x faster than all rows at once
-            qc = q[lo:lo + _CHUNK]
-            clear += [float(self_clearance(qc[:, j], bases[j], spec.delta).min()) for j in range(spec.n_arms)]
-            apart += [float(arm_distance(qc[:, a], bases[a], qc[:, b], bases[b], spec.delta).min())
-                      for a in range(spec.n_arms) for b in range(a + 1, spec.n_arms)]
-        out["min_self_clearance_m"] = min(clear) if n > 2 else None
-        out["min_arm_distance_m"] = min(apart) if apart else None
+        clearance, apart = min_clearances(q, np.asarray(spec.bases, dtype=float), spec.delta)
+        out["min_self_clearance_m"] = clearance if n > 2 else None
+        out["min_arm_distance_m"] = apart if spec.n_arms > 1 else None
     return out
 
 
