@@ -6,7 +6,7 @@ no phase portraits, a conventional-only run no DSMC portrait, ...) and renders
 them. Matplotlib draws on one core, so a :class:`FigureWorker` of two processes,
 started before the simulations so that their imports are off the critical path,
 renders them: the figures of the main run alone (and the animation) while the
-baseline still runs (:func:`start_early`), the rest once it is saved
+baseline still runs (:func:`start_ready`), the rest once it is saved
 (:func:`render_all`); the caller never imports matplotlib. Without a worker (one
 core, or a caller that does not ask) this process renders them all. Either way
 every figure is the same file: the workers run the same drawing code on the same rows."""
@@ -33,7 +33,7 @@ Tables = Mapping[Path, tuple[list[str], np.ndarray]]
 ANIMATION = "animation"
 
 
-#: The figures drawn from the main run alone (no baseline): rendered while the baseline runs (:func:`start_early`).
+#: The figures drawn from the main run alone (no baseline): rendered while the baseline runs (:func:`start_ready`).
 MAIN_RUN_ONLY = frozenset({"gain", "errors", "forces", "mass_estimate", ANIMATION})
 
 
@@ -44,7 +44,7 @@ def _runs(directory: Path, tables: Tables, with_baseline: bool = True):
     baseline_dir = directory / "conventional"
     base = None
     if (with_baseline and main.meta.get("controller", "dsmc") != "conventional"
-            and (baseline_dir / "results.csv").exists()):
+            and (baseline_dir in tables or (baseline_dir / "results.csv").exists())):
         base = Results(baseline_dir, tables.get(baseline_dir))
         base.meta = {**main.meta, **base.meta}
     return main, base
@@ -178,21 +178,26 @@ class FigureWorker:
             process.join()
 
 
-def start_early(directory: Path, worker: FigureWorker, with_animation: bool = True,
-                tables: Tables | None = None) -> dict[str, Future]:
-    """Start rendering the figures of the main run alone (:data:`MAIN_RUN_ONLY`) on ``worker``, the animation first.
+def start_ready(directory: Path, worker: FigureWorker, with_animation: bool = True, tables: Tables | None = None,
+                started: Mapping[str, Future] | None = None) -> dict[str, Future]:
+    """Start on ``worker`` the figures of ``directory`` whose runs are saved, but for those ``started``.
 
-    Called once the main run is saved and before its baseline runs, so that these
-    figures are drawn meanwhile; pass the result to :func:`render_all` as ``early``.
-    ``tables`` holds the main run's rows (``{directory: (names, rows)}``) when the
-    caller has them.
+    Called once the main run is saved (its summary.json written; ``tables`` holds its
+    rows), it starts the figures of that run alone (:data:`MAIN_RUN_ONLY`, the
+    animation first); called again once the baseline is saved (``tables`` then holds
+    both), the rest. The figures are drawn while the caller goes on; pass every
+    future to :func:`render_all` as ``early``.
     """
     directory = Path(directory)
-    mine = {directory: tables[directory]} if tables and directory in tables else {}
-    jobs = [n for n in figure_jobs(directory, mine, with_animation) if n in MAIN_RUN_ONLY]
-    jobs.sort(key=lambda n: n != ANIMATION)  # the longest first
-    _log.info("rendering %d figures of this run while the baseline runs ...", len(jobs))
-    return dict(zip(jobs, worker.submit(directory, jobs, mine), strict=True))
+    tables = dict(tables or {})
+    baseline = directory / "conventional"
+    ready = [n for n in figure_jobs(directory, tables, with_animation)
+             if n not in (started or {}) and (baseline in tables or n in MAIN_RUN_ONLY)]
+    ready.sort(key=lambda n: n != ANIMATION)  # the longest first
+    if ready:
+        _log.info("rendering %d figures%s ...", len(ready),
+                  " of this run while the baseline runs" if baseline not in tables else "")
+    return dict(zip(ready, worker.submit(directory, ready, tables), strict=True))
 
 
 def render_all(directory: Path, with_animation: bool = True, tables: Tables | None = None,
@@ -204,7 +209,7 @@ def render_all(directory: Path, with_animation: bool = True, tables: Tables | No
     the rows of its ``results.csv`` when the caller holds them (else each file is
     read once here); ``timer`` gets the phase ``figures``; with ``worker``, the animation and
     about half of the rest are rendered in that process meanwhile. ``early`` are the
-    figures :func:`start_early` gave ``worker``: those it has not begun are rendered
+    figures :func:`start_ready` gave ``worker``: those it has not begun are rendered
     here, the others awaited. On an error or an interruption the worker is ended
     (nothing of it writes into ``directory`` afterwards).
     """
@@ -219,11 +224,15 @@ def render_all(directory: Path, with_animation: bool = True, tables: Tables | No
                 if run not in tables and (run / "results.csv").is_file():
                     tables[run] = read_results_csv(run)
             jobs = figure_jobs(directory, tables, with_animation)
-            # the early figures the worker has not begun are rendered here (it is still busy with the others)
-            futures = {name: fut for name, fut in (early or {}).items() if name in jobs and not fut.cancel()}
+            early = {name: fut for name, fut in (early or {}).items() if name in jobs}
+            if worker is None or worker.processes < 2:
+                # the early figures the worker has not begun are rendered here (it is busy with the others)
+                early = {name: fut for name, fut in early.items() if not fut.cancel()}
+            futures = dict(early)
             rest = [n for n in jobs if n not in futures]
-            where = "" if worker is None else f" on {max(worker.processes, 2)} processes"
-            _log.info("rendering %d figures%s ...", len(rest), where)
+            if rest:
+                where = "" if worker is None else f" on {max(worker.processes, 2)} processes"
+                _log.info("rendering %d figures%s ...", len(rest), where)
             if worker is not None and worker.processes >= 2:
                 futures.update(zip(rest, worker.submit(directory, rest, tables), strict=True))
             elif worker is not None and all(fut.done() for fut in futures.values()):

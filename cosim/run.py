@@ -461,26 +461,22 @@ def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool =
 
 def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, metrics: MetricSpec,
              extra: dict[str, Any] | None = None, timer: PhaseTimer | None = None,
-             tables: dict[Path, tuple[list[str], np.ndarray]] | None = None) -> dict[str, Any]:
-    """Write results.csv, results.units.json, scenario.toml and summary.json into ``out``.
+             tables: dict[Path, tuple[list[str], np.ndarray]] | None = None,
+             on_summary: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Write summary.json, results.csv, results.units.json and scenario.toml into ``out``.
 
     The metrics are computed from every communication step; ``results.csv`` (and
     the figures drawn from it) holds the rows at ``output.interval``. ``timer``
     gets the phases ``metrics`` and ``csv``; ``tables`` (when given) gets the rows of
-    ``results.csv`` under ``out``, for :func:`cosim.figures.render_all`.
+    ``results.csv`` under ``out``, for :func:`cosim.rendering.render_all`.
+    ``on_summary`` is called once summary.json and ``tables`` hold the run, before
+    the CSV is written (the CLI starts drawing the run's figures there).
     """
     timer = timer or PhaseTimer()
     out.mkdir(parents=True, exist_ok=True)
     out_cfg = scn.data["output"]
     rows = output_rows(result.data[:, 0], float(scn.data["simulation"]["step"]), float(out_cfg["interval"]),
                        float(out_cfg["every_step_until"]))
-    with timer.phase("csv"):
-        _log.info("writing %s (%d rows x %d columns) ...", shown_path(out / "results.csv"), len(rows),
-                  len(result.names) + 1)
-        write_results_csv(out, result.names, result.units, result.data[rows], digits=int(out_cfg["digits"]))
-        write_atomic(out / "scenario.toml", f"# scenario as run (from {scn.source})\n" + scn.to_toml())
-    if tables is not None:
-        tables[out] = (list(result.names), result.data[rows])
     with timer.phase("metrics"):
         summary: dict[str, Any] = summarize(result.names, result.data, metrics) if len(result.data) > 1 else {}
     simulated = float(result.data[-1, 0] - result.data[0, 0]) if len(result.data) > 1 else 0.0
@@ -498,6 +494,15 @@ def save_run(out: Path, result: RunResult, meta: dict[str, Any], scn: Scenario, 
         summary.update(extra)
     summary["meta"] = meta
     write_json(out / "summary.json", summary)
+    if tables is not None:
+        tables[out] = (list(result.names), result.data[rows])
+    if on_summary is not None:
+        on_summary()
+    with timer.phase("csv"):
+        _log.info("writing %s (%d rows x %d columns) ...", shown_path(out / "results.csv"), len(rows),
+                  len(result.names) + 1)
+        write_results_csv(out, result.names, result.units, result.data[rows], digits=int(out_cfg["digits"]))
+        write_atomic(out / "scenario.toml", f"# scenario as run (from {scn.source})\n" + scn.to_toml())
     return summary
 
 
@@ -600,22 +605,27 @@ def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figu
         with timer.phase("simulation"):
             result = run_assembly(asm, scn, f"{name} run", show_progress, stop)
         has_data = len(result.data) > 1
+        baseline_follows = kind != "conventional" and scn.data["controller"]["compare_conventional"]
+        animation = bool(scn.data["output"]["animation"])
+        started: dict[str, Any] = {}  # figures the worker draws while this process goes on (name: future)
+
+        def start_figures() -> None:  # once a run is saved: its figures are drawn meanwhile
+            if figures and has_data and worker is not None and stop.signame is None and baseline_follows:
+                from cosim.rendering import start_ready
+
+                started.update(start_ready(work, worker, animation, tables, started))
+
         # Saved at once: a finished run is kept whatever happens to the baseline.
-        summary = save_run(work, result, asm.meta, scn, spec, timer=timer, tables=tables)
+        summary = save_run(work, result, asm.meta, scn, spec, timer=timer, tables=tables, on_summary=start_figures)
         summary[f"reach_time_{label}_s"] = summary.get("reach_time_s")
         del result, asm
-        baseline_follows = kind != "conventional" and scn.data["controller"]["compare_conventional"]
-        early = None  # the figures of this run alone, rendered by the worker while the baseline runs
-        if figures and has_data and worker is not None and stop.signame is None and baseline_follows:
-            from cosim.rendering import start_early
-
-            early = start_early(work, worker, bool(scn.data["output"]["animation"]), tables)
         what = None  # what a signal cut short, if anything
         if stop.signame is not None:
             what = (f"the {name} run stopped at t = {summary['simulated_time_s']:.3f} s" if not summary["completed"]
                     else f"the {name} run is complete, nothing after it was done")
         elif baseline_follows:
-            summary.update(_run_baseline(scn, fmu, configs, spec, work, show_progress, stop, timer, tables))
+            summary.update(_run_baseline(scn, fmu, configs, spec, work, show_progress, stop, timer, tables,
+                                         start_figures))
             baseline = summary["conventional"]
             if baseline is None:
                 what = f"the {name} run is complete, the conventional baseline did not start"
@@ -628,13 +638,13 @@ def _run_scenario(scn: Scenario, out: Path, kind: str, show_progress: bool, figu
 
             try:
                 with stop.immediate():
-                    render_all(work, with_animation=bool(scn.data["output"]["animation"]), tables=tables,
-                               timer=timer, worker=worker, early=early)
+                    render_all(work, with_animation=animation, tables=tables, timer=timer, worker=worker,
+                               early=started)
                 figures_done = True
             except Interrupted:
                 _discard_figures(work, worker)
                 what = f"the runs are complete, the figures were not rendered ('tentacle-cosim plot {out}' does)"
-        elif early is not None:  # not rendered after all: what the worker drew meanwhile goes
+        elif started:  # not rendered after all: what the worker drew meanwhile goes
             _discard_figures(work, worker)
         summary["interrupted"] = what is not None
         if what is not None:
@@ -671,8 +681,12 @@ def _discard_figures(work: Path, worker: Any) -> None:
 
 def _run_baseline(scn: Scenario, fmu: Path, configs: BlockConfigs, spec: MetricSpec, work: Path,
                   show_progress: bool, stop: StopRequest, timer: PhaseTimer,
-                  tables: dict[Path, tuple[list[str], np.ndarray]]) -> dict[str, Any]:
-    """Run and save the conventional baseline into ``work/conventional``; the keys it adds to the summary."""
+                  tables: dict[Path, tuple[list[str], np.ndarray]],
+                  on_summary: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Run and save the conventional baseline into ``work/conventional``; the keys it adds to the summary.
+
+    ``on_summary`` is called as :func:`save_run` calls it, unless the baseline was interrupted.
+    """
     try:
         with stop.immediate(), timer.phase("build"):
             base_asm = assemble(scn, "conventional", fmu, configs)
@@ -682,7 +696,8 @@ def _run_baseline(scn: Scenario, fmu: Path, configs: BlockConfigs, spec: MetricS
         base_res = run_assembly(base_asm, scn, "conventional run", show_progress, stop)
     interrupted = stop.signame is not None
     baseline = save_run(work / "conventional", base_res, base_asm.meta, scn, spec,
-                        extra={"interrupted": interrupted}, timer=timer, tables=tables)
+                        extra={"interrupted": interrupted}, timer=timer, tables=tables,
+                        on_summary=None if interrupted else on_summary)
     return {"reach_time_conventional_s": baseline.get("reach_time_s"),
             "conventional": {k: v for k, v in baseline.items() if k != "meta"}}
 

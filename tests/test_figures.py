@@ -321,9 +321,16 @@ def test_figures_from_the_workers_are_the_files_drawn_here(paper_run, tmp_path, 
     drawn_here = rendering.render_all(here, with_animation=False)
     worker = rendering.FigureWorker(processes)
     try:
-        early = rendering.start_early(there, worker, with_animation=False)
-        assert set(early) == {"gain", "errors", "forces"}  # the figures of the main run alone
-        drawn_there = rendering.render_all(there, with_animation=False, worker=worker, early=early)
+        from cosim.recorder import read_results_csv
+
+        tables = {there: read_results_csv(there)}
+        early = rendering.start_ready(there, worker, False, tables)
+        assert set(early) == {"gain", "errors", "forces"}  # the main run alone is saved: its own figures
+        tables[there / "conventional"] = read_results_csv(there / "conventional")
+        later = rendering.start_ready(there, worker, False, tables, early)
+        assert set(later) == {"phase_dsmc", "phase_conventional", "object_path"}  # the baseline too: the rest
+        drawn_there = rendering.render_all(there, with_animation=False, tables=tables, worker=worker,
+                                           early={**early, **later})
     finally:
         worker.close()
     assert [p.name for p in drawn_there] == [p.name for p in drawn_here]
