@@ -17,6 +17,7 @@ import concurrent.futures
 import multiprocessing
 import os
 import signal
+import tempfile
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -152,6 +153,9 @@ class FigureWorker:
                                          initializer=_worker_init)
         self._warm = [self._pool.submit(_ready) for _ in range(processes)]  # spawns them all now
         self._submitted: list[Future] = []
+        self._closed = False
+        self._dir: tempfile.TemporaryDirectory | None = None  # the rows of the tables the jobs read
+        self._files: dict[int, tuple[np.ndarray, str]] = {}
 
     @classmethod
     def start(cls, processes: int = 1) -> FigureWorker | None:
@@ -160,12 +164,36 @@ class FigureWorker:
         return cls(min(processes, cores)) if cores >= 2 else None
 
     def submit(self, directory: Path, names: Sequence[str], tables: Tables) -> list[Future]:
-        futures = [self._pool.submit(render_job, directory, name, dict(tables)) for name in names]
+        """Render the figures ``names`` of ``directory`` from ``tables`` (see :func:`render_job`)."""
+        shared = {run: self._shared(names_rows) for run, names_rows in tables.items()}
+        futures = [self._pool.submit(_render_shared, directory, name, shared) for name in names]
         self._submitted += futures
         return futures
 
+    def _shared(self, table: tuple[list[str], np.ndarray]) -> tuple[list[str], str]:
+        """``table`` as (names, the path of its rows in a .npy file of this worker's), saved once.
+
+        The jobs carry paths, not megabytes of rows: a job is pickled with its tables
+        into the pipe the worker processes read (4-9 MB each for the default run).
+        """
+        names, rows = table
+        key = id(rows)
+        if key not in self._files:
+            if self._dir is None:
+                self._dir = tempfile.TemporaryDirectory(prefix="tentacle-figures-")
+            path = Path(self._dir.name) / f"rows-{len(self._files)}.npy"
+            np.save(path, rows)
+            self._files[key] = (rows, str(path))  # rows kept: their id() is not reused meanwhile
+        return list(names), self._files[key][1]
+
     def close(self, wait: bool = True) -> None:
-        """End the worker: after its last figure (``wait``), or at once (an interruption, an error)."""
+        """End the worker: after its last figure (``wait``), or at once (an interruption, an error).
+
+        A second call does nothing (the futures of a worker ended at once never complete).
+        """
+        if self._closed:
+            return
+        self._closed = True
         processes = list((self._pool._processes or {}).values())
         if wait:
             concurrent.futures.wait(self._submitted)
@@ -176,6 +204,15 @@ class FigureWorker:
             # ignores SIGTERM (the parent decides), so it is killed too.
             process.kill()
             process.join()
+        if self._dir is not None:
+            self._dir.cleanup()
+            self._dir, self._files = None, {}
+
+
+def _render_shared(directory: Path, name: str, shared: Mapping[Path, tuple[list[str], str]]) -> Path:
+    """:func:`render_job` in a worker, on the rows :meth:`FigureWorker.submit` saved (mapped, not read)."""
+    tables = {run: (names, np.load(path, mmap_mode="r")) for run, (names, path) in shared.items()}
+    return render_job(directory, name, tables)
 
 
 def start_ready(directory: Path, worker: FigureWorker, with_animation: bool = True, tables: Tables | None = None,

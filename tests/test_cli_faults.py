@@ -93,10 +93,14 @@ class Running:
                 self._seen.wait(0.5)
 
     def finish(self, timeout: float = 300) -> tuple[int, str]:
-        self.stdout = self.proc.stdout.read()
-        rc = self.proc.wait(timeout)
+        try:
+            self.stdout, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+            raise AssertionError(f"the CLI did not exit within {timeout:g} s; stderr:\n{''.join(self.lines)}") from None
         self._reader.join(timeout)
-        return rc, "".join(self.lines)
+        return self.proc.returncode, "".join(self.lines)
 
 
 #: The progress bars and status lines a terminal gets (cosim.progress); what is left are results and errors.

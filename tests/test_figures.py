@@ -337,3 +337,19 @@ def test_figures_from_the_workers_are_the_files_drawn_here(paper_run, tmp_path, 
     for a, b in zip(drawn_here, drawn_there, strict=True):
         assert a.read_bytes() == b.read_bytes(), a.name
     assert not [p for p in there.rglob(".*")]  # no temporaries left
+
+
+def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
+    """An interruption ends the worker at once; the caller's later close() must not wait for its futures."""
+    import shutil
+    import threading
+
+    there = tmp_path / "there"
+    shutil.copytree(paper_run, there, ignore=shutil.ignore_patterns("figures"))
+    worker = rendering.FigureWorker(1)
+    rendering.start_ready(there, worker, True, {})
+    worker.close(wait=False)
+    closing = threading.Thread(target=worker.close, daemon=True)
+    closing.start()
+    closing.join(30.0)
+    assert not closing.is_alive(), "the second close() waits for futures that never complete"
