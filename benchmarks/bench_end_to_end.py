@@ -13,7 +13,10 @@ build cache (so no repeat compiles). For each repeat it reads the run's
 and the start-up (interpreter, imports, argument parsing, exit) is the rest of
 the command's wall time. It prints the medians over the repeats, the ratio of
 the command's wall time to its simulations', and the size of the output
-directory with its largest files.
+directory with its largest files. Each repeat is preceded by the same command
+with ``--no-figures``: its simulations run alone on the cores (in the full
+command the figure workers draw beside the baseline and slow it down), and the
+full command's wall time is also given over those.
 
     python benchmarks/bench_end_to_end.py [--repeats 3] [--scenario NAME]
 """
@@ -33,8 +36,8 @@ from pathlib import Path
 PHASES = ("build", "simulation", "metrics", "csv", "figures")  # figures: with the animation
 
 
-def run_once(out: Path, scenario: str | None, env: dict[str, str]) -> tuple[float, dict]:
-    cmd = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out), "--quiet"]
+def run_once(out: Path, scenario: str | None, env: dict[str, str], *extra: str) -> tuple[float, dict]:
+    cmd = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out), "--quiet", *extra]
     if scenario:
         cmd.insert(4, scenario)
     started = time.perf_counter()
@@ -61,7 +64,12 @@ def main() -> None:
         tmp = Path(tmp)
         run_once(tmp / "warm", args.scenario, env)  # fills the build cache: the repeats are warm
         totals, sims, phases, startups = [], [], {p: [] for p in PHASES}, []
+        bare_totals, bare_sims = [], []
         for i in range(args.repeats):
+            # the same command without figures, just before: its simulations run alone (no figure worker beside)
+            wall, summary = run_once(tmp / f"bare{i}", args.scenario, env, "--no-figures")
+            bare_totals.append(wall)
+            bare_sims.append(summary["wall_time_s"] + (summary.get("conventional") or {}).get("wall_time_s", 0.0))
             out = tmp / f"run{i}"
             wall, summary = run_once(out, args.scenario, env)
             sim = summary["wall_time_s"] + (summary.get("conventional") or {}).get("wall_time_s", 0.0)
@@ -78,6 +86,9 @@ def main() -> None:
     print(f"  end to end            {med(totals):7.2f} s")
     print(f"  simulations           {med(sims):7.2f} s   (wall_time_s of the runs)")
     print(f"  ratio                 {med([t / s for t, s in zip(totals, sims, strict=True)]):7.2f}   (target <= 3)")
+    print(f"  the same without figures (--no-figures, interleaved): {med(bare_totals):.2f} s end to end, simulations "
+          f"{med(bare_sims):.2f} s (alone on the cores); the full command over those: "
+          f"{med([t / s for t, s in zip(totals, bare_sims, strict=True)]):.2f}")
     print("  split:")
     print(f"    start-up/imports/exit {med(startups):7.2f} s")
     for p in PHASES:

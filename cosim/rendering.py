@@ -141,8 +141,7 @@ class FigureWorker:
 
     Start it early (:meth:`start`, which returns None on a one-core machine), pass
     it to :func:`render_all`, and :meth:`close` it (also on an interruption).
-    With one process it renders a share of the figures and the caller the rest;
-    with ``processes >= 2`` it renders them all (the caller does not import matplotlib).
+    Given to :func:`render_all`, it renders every figure (the caller never imports matplotlib).
     """
 
     def __init__(self, processes: int = 1) -> None:
@@ -244,11 +243,10 @@ def render_all(directory: Path, with_animation: bool = True, tables: Tables | No
 
     ``tables`` maps a run directory (``directory``, ``directory/conventional``) to
     the rows of its ``results.csv`` when the caller holds them (else each file is
-    read once here); ``timer`` gets the phase ``figures``; with ``worker``, the animation and
-    about half of the rest are rendered in that process meanwhile. ``early`` are the
-    figures :func:`start_ready` gave ``worker``: those it has not begun are rendered
-    here, the others awaited. On an error or an interruption the worker is ended
-    (nothing of it writes into ``directory`` afterwards).
+    read once here); ``timer`` gets the phase ``figures``. With ``worker`` every
+    figure is rendered there (``early``: those :func:`start_ready` gave it already,
+    awaited); without, in this process. On an error or an interruption the worker
+    is ended (nothing of it writes into ``directory`` afterwards).
     """
     from cosim.recorder import read_results_csv
 
@@ -261,22 +259,14 @@ def render_all(directory: Path, with_animation: bool = True, tables: Tables | No
                 if run not in tables and (run / "results.csv").is_file():
                     tables[run] = read_results_csv(run)
             jobs = figure_jobs(directory, tables, with_animation)
-            early = {name: fut for name, fut in (early or {}).items() if name in jobs}
-            if worker is None or worker.processes < 2:
-                # the early figures the worker has not begun are rendered here (it is busy with the others)
-                early = {name: fut for name, fut in early.items() if not fut.cancel()}
-            futures = dict(early)
+            futures = {name: fut for name, fut in (early or {}).items() if name in jobs}
             rest = [n for n in jobs if n not in futures]
             if rest:
-                where = "" if worker is None else f" on {max(worker.processes, 2)} processes"
+                where = ("" if worker is None else " on a worker process" if worker.processes == 1
+                         else f" on {worker.processes} worker processes")
                 _log.info("rendering %d figures%s ...", len(rest), where)
-            if worker is not None and worker.processes >= 2:
+            if worker is not None:
                 futures.update(zip(rest, worker.submit(directory, rest, tables), strict=True))
-            elif worker is not None and all(fut.done() for fut in futures.values()):
-                # An idle worker: it takes the animation and every third of the others.
-                theirs = ([n for n in rest if n == ANIMATION]
-                          + [n for k, n in enumerate(rest) if n != ANIMATION and k % 3 == 2])
-                futures.update(zip(theirs, worker.submit(directory, theirs, tables), strict=True))
             paths = {name: render_job(directory, name, tables) for name in jobs if name not in futures}
             names = {fut: name for name, fut in futures.items()}
             for fut in as_completed(names):  # the worker's status lines, as its figures are done
