@@ -12,7 +12,7 @@ only) twice, in one invocation:
 
 It prints both wall times and the speed-up, with and without the cluster's
 start-up (spawning the worker processes, importing the toolchain and assembling
-the loop in them),
+the loop in them) and shutdown (closing the worker processes after the last run),
 and the throughput the machine offers to that many concurrent processes right
 now (a shared machine offers less than its CPU count), for a pure-Python loop
 (``available``) and for sweep points run by plain processes without Dask
@@ -134,7 +134,7 @@ def main() -> None:
     print(f"mass sweep: {len(plan.points)} points of {stop:.3f} s simulated (1 ms steps), DSMC only; "
           f"{os.cpu_count()} CPUs on this machine, load average {os.getloadavg()[0]:.2f}")
     print(f"  {'':>6} {'available':>9} {'ceiling':>8} {'sequential':>10} {'sweep':>7} {'start-up':>8} {'runs':>6} "
-          f"{'speed-up':>8} {'w/o start-up':>12} {'one run':>8} {'(worker)':>8}")
+          f"{'shutdown':>8} {'speed-up':>8} {'w/o both':>8} {'one run':>8} {'(worker)':>8}")
     results = []
     ideal = min(args.workers, os.cpu_count() or 1)
     for r in range(args.repeats):
@@ -146,14 +146,15 @@ def main() -> None:
         if report.counts["ok"] != len(plan.points):
             raise RuntimeError(f"sweep: expected every run ok, got {report.counts}")
         cores = min(before, effective_cores(args.workers))
-        compute = report.wall_time_s - report.startup_s
+        compute = report.wall_time_s - report.startup_s - report.shutdown_s
         quiet = cores >= 0.85 * ideal
         seq_run = statistics.median(row["wall_time_s"] for row in seq_rows)
         sweep_run = statistics.median(row["wall_time_s"] for row in report.rows)
         results.append((seq_wall / report.wall_time_s, seq_wall / compute, cores, quiet, seq_run, sweep_run,
                         ceiling))
         print(f"  {'#' + str(r + 1):>6} {cores:8.2f}x {ceiling:7.2f}x {seq_wall:9.2f}s {report.wall_time_s:6.2f}s "
-              f"{report.startup_s:7.2f}s {compute:5.2f}s {results[-1][0]:7.2f}x {results[-1][1]:11.2f}x "
+              f"{report.startup_s:7.2f}s {compute:5.2f}s {report.shutdown_s:7.2f}s {results[-1][0]:7.2f}x "
+              f"{results[-1][1]:7.2f}x "
               f"{seq_run:7.3f}s {sweep_run:7.3f}s" + ("" if quiet else "  (machine shared: contended)"))
         by_mass = {row["object.m"]: row for row in report.rows}
         timing = {"wall_time_s", "real_time_factor"}
@@ -166,7 +167,8 @@ def main() -> None:
             continue
         med = [statistics.median(x[k] for x in kept) for k in (0, 1, 2, 4, 5, 6)]
         print(f"  median over {label} ({len(kept)}) with {args.workers} worker processes: {med[0]:.2f}x end to "
-              f"end, {med[1]:.2f}x without the cluster start-up; {med[2]:.2f}x available, {med[5]:.2f}x ceiling "
+              f"end, {med[1]:.2f}x without the cluster's start-up and shutdown; {med[2]:.2f}x available, "
+              f"{med[5]:.2f}x ceiling "
               f"of this workload; one run {med[3]:.3f} s in this process, {med[4]:.3f} s in a worker")
     print("  (available: the throughput of that many concurrent CPU-bound processes against one, the lower of "
           "the measures just before and after the pair; below the CPU count when the machine is shared.\n"

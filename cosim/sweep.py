@@ -869,6 +869,7 @@ class SweepReport:
     counts: dict[str, int]
     out: Path
     startup_s: float = 0.0  # from the start of the call until the cluster was ready
+    shutdown_s: float = 0.0  # closing the cluster (its worker processes) after the last run
 
 
 def _previous(out: Path, plan: SweepPlan) -> dict[str, dict[str, Any]]:
@@ -932,7 +933,13 @@ class _Cluster:
             # pages in again: a point cost 0.9-1.2 s of CPU in a worker instead of 0.55-0.8 s (measured).
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                        if k != "MALLOC_TRIM_THRESHOLD_"}
+            # And fewer wake-ups of a worker's event loop while a run holds the GIL: its tick (20 ms), memory
+            # monitor (100 ms) and system monitor (500 ms) each take the GIL from the run; at 1-2 s an 8-point
+            # sweep on 2 workers took 5-7 % less time (measured; the memory limit is then enforced within 2 s).
             with dask.config.set({"distributed.worker.profile.enabled": False,
+                                  "distributed.admin.tick.interval": "1s",
+                                  "distributed.worker.memory.monitor-interval": "2s",
+                                  "distributed.admin.system-monitor.interval": "2s",
                                   "distributed.nanny.pre-spawn-environ": environ}), _sigint_ignored(), \
                     warnings.catch_warnings():
                 # The in-process scheduler's HTTP server falls back to another port when 8787 is taken
@@ -1069,7 +1076,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
         rows[r["point"]] = {**r, "run": len(plan.points) + i}
 
     started = time.perf_counter()
-    startup = 0.0
+    startup = shutdown = 0.0
     label = "none: every point finished before"
     cluster = None
     if pending:  # the cluster first: a scheduler that cannot be reached writes nothing
@@ -1109,7 +1116,9 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
                 raise
     finally:
         if cluster is not None:
+            closing = time.perf_counter()
             cluster.close()
+            shutdown = time.perf_counter() - closing
     wall = time.perf_counter() - started
     all_rows = sorted(rows.values(), key=lambda r: r["run"])
     sweep_rows = [rows[p.point] for p in plan.points if p.point in rows]
@@ -1118,11 +1127,11 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
                   + ", ".join(f"{v} {k}" for k, v in counts.items()) + f" in {wall:.1f} s")
     write_json(out / DEFINITION, {**definition, "status": "complete", "cluster": label, "ran": len(pending),
                                   "skipped": len(plan.points) - len(pending), "counts": counts,
-                                  "wall_time_s": wall, "startup_s": startup})
+                                  "wall_time_s": wall, "startup_s": startup, "shutdown_s": shutdown})
     if figure:
         plot_sweep(out)
     return SweepReport(all_rows, len(pending), len(plan.points) - len(pending), wall, label, counts, out,
-                       startup)
+                       startup, shutdown)
 
 
 def _execute(client: Any, plan: SweepPlan, pending: Sequence[Point], rows: dict[str, dict[str, Any]], out: Path,
