@@ -94,7 +94,6 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from cosim.interrupt import Interrupted
     from cosim.outdir import DirectoryLock, check_run, read_manifest, remove_temporaries, write_manifest
     from cosim.rendering import FigureWorker, render_all
 
@@ -112,12 +111,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         paths = render_all(directory, with_animation=not args.no_animation, worker=worker)
         if manifest is not None:
             write_manifest(directory, manifest.get("run_id", ""))
-    except BaseException as exc:
+    except BaseException:
         if worker is not None:
             worker.close(wait=False)
             worker = None
-        if isinstance(exc, Interrupted):
-            remove_temporaries(directory)
+        remove_temporaries(directory)  # a worker ended at once may leave a temporary file behind
         raise
     finally:
         if worker is not None:

@@ -49,14 +49,14 @@ def read_description(path: str | Path) -> Any:
         raise FileNotFoundError(f"FMU: expected an existing .fmu file, got {str(path)!r}")
     stat = path.stat()
     try:
-        return _parsed_description(str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns)
+        return _parsed_description(str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
     except Exception as exc:  # noqa: BLE001 - fmpy raises zipfile, lxml, KeyError and bare Exception errors here
         raise FmuSignalError(f"FMU {path}: not a valid FMU ({type(exc).__name__}: {exc}); expected a zip "
                              "archive holding a modelDescription.xml") from None
 
 
 @functools.lru_cache(maxsize=8)
-def _parsed_description(path: str, inode: int, size: int, mtime_ns: int) -> Any:
+def _parsed_description(path: str, inode: int, size: int, mtime_ns: int, ctime_ns: int) -> Any:
     """The parsed ``modelDescription.xml`` of one version of a file (a run reads its plant's three times).
 
     Keyed by the file's identity and version: a file replaced or rewritten is parsed again (a

@@ -126,11 +126,13 @@ def posture_metrics(names: Sequence[str], data: np.ndarray, spec: MetricSpec) ->
     n = spec.n_segments
     q = np.stack([np.column_stack([_col(names, data, f"plant.arm{j}.q[{i}]") for i in range(1, n + 1)])
                   for j in range(1, spec.n_arms + 1)], axis=1)  # (rows, arms, n)
+    # Over the postures that exist: a diverged run ends on a non-finite row, which is no posture.
+    q = q[np.isfinite(q).all(axis=(1, 2))]
     out: dict[str, float | None] = {
-        "max_relative_angle_rad": float(np.abs(relative_angles(q)).max()) if n > 1 else 0.0,
+        "max_relative_angle_rad": (float(np.abs(relative_angles(q)).max()) if n > 1 else 0.0) if len(q) else None,
         "min_self_clearance_m": None, "min_arm_distance_m": None,
     }
-    if len(spec.bases) == spec.n_arms:
+    if len(spec.bases) == spec.n_arms and len(q):
         clearance, apart = min_clearances(q, np.asarray(spec.bases, dtype=float), spec.delta)
         out["min_self_clearance_m"] = clearance if n > 2 else None
         out["min_arm_distance_m"] = apart if spec.n_arms > 1 else None

@@ -17,6 +17,7 @@ import concurrent.futures
 import multiprocessing
 import os
 import signal
+import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
@@ -92,6 +93,7 @@ def render_job(directory: Path, name: str, tables: Tables | None = None) -> Path
     directory = Path(directory)
     main, base = _runs(directory, tables or {}, with_baseline=name not in MAIN_RUN_ONLY)
     out = directory / "figures"
+    out.mkdir(exist_ok=True)  # not its parents: a run directory removed meanwhile is an error, not made again
     j, i = followed_element(main.meta)
     has_errors = main.has(f"controller.arm{j}.e[{i}]") and main.has(f"controller.arm{j}.de[{i}]")
     limits = f.phase_limits(main, base) if base is not None and has_errors else None
@@ -117,11 +119,29 @@ def render_job(directory: Path, name: str, tables: Tables | None = None) -> Path
     raise ValueError(f"figure: expected one of the names of figure_jobs(), got {name!r}")
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     # The parent handles SIGINT/SIGTERM (it ends the worker); a terminal's Ctrl-C reaches the whole group.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _die_with(parent)
     import cosim.figures  # noqa: F401  (the imports, while the parent simulates)
+
+
+def _die_with(parent: int) -> None:
+    """End this worker when ``parent`` dies (Linux): a killed CLI leaves no worker drawing into a removed run.
+
+    Elsewhere the worker lives until its current figure is done.
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c") if sys.platform.startswith("linux") else None
+    if name is None:
+        return
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(name, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
 
 
 def _ready() -> bool:
@@ -149,8 +169,9 @@ class FigureWorker:
             raise ValueError(f"processes: expected an integer >= 1, got {processes!r}")
         self.processes = processes
         self._pool = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_worker_init)
-        self._warm = [self._pool.submit(_ready) for _ in range(processes)]  # spawns them all now
+                                         initializer=_worker_init, initargs=(os.getpid(),))
+        for _ in range(processes):  # spawns them all now
+            self._pool.submit(_ready)
         self._submitted: list[Future] = []
         self._closed = False
         self._dir: tempfile.TemporaryDirectory | None = None  # the rows of the tables the jobs read
@@ -192,20 +213,22 @@ class FigureWorker:
         """
         if self._closed:
             return
-        self._closed = True
         processes = list((self._pool._processes or {}).values())
-        if wait:
-            concurrent.futures.wait(self._submitted)
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            # Every figure is written (renamed into place) before its future is done, so an idle worker holds
-            # nothing: ended at once, not after its interpreter's teardown (0.1-0.2 s, measured). A busy one
-            # ignores SIGTERM (the parent decides), so it is killed too.
-            process.kill()
-            process.join()
-        if self._dir is not None:
-            self._dir.cleanup()
-            self._dir, self._files = None, {}
+        try:
+            if wait:
+                concurrent.futures.wait(self._submitted)
+        finally:  # also when the wait is interrupted: the worker ends either way
+            self._closed = True
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                # Every figure is written (renamed into place) before its future is done, so an idle worker
+                # holds nothing: ended at once, not after its interpreter's teardown (0.1-0.2 s, measured). A
+                # busy one ignores SIGTERM (the parent decides), so it is killed too.
+                process.kill()
+                process.join()
+            if self._dir is not None:
+                self._dir.cleanup()
+                self._dir, self._files = None, {}
 
 
 def _render_shared(directory: Path, name: str, shared: Mapping[Path, tuple[list[str], str]]) -> Path:

@@ -108,3 +108,24 @@ def test_min_clearances_without_pairs_and_bad_shapes():
         min_clearances(np.zeros((5, 7)), BASES, DELTA)
     with pytest.raises(LayoutError, match="bases"):
         min_clearances(np.zeros((5, 2, 7)), BASES[:1], DELTA)
+
+
+@pytest.mark.parametrize("rows", [129, 130, 193])  # the non-finite last row on and off the 64-row stride
+def test_posture_metrics_of_a_diverged_run_are_those_of_its_finite_rows(rows):
+    """A diverged run ends on a non-finite row: the metrics are those of the postures before it, whatever its index."""
+    from cosim.metrics import MetricSpec, posture_metrics
+
+    rng = np.random.default_rng(rows)
+    n = 7
+    t = np.linspace(0.0, 1.0, rows)
+    q = np.stack([np.pi / 2 + 0.3 * np.sin(2 * np.pi * t[:, None] + rng.uniform(0, 1, n)) * np.linspace(0.2, 1, n)
+                  for _ in range(2)], axis=1)  # (rows, arms, n)
+    names = [f"plant.arm{j}.q[{i}]" for j in (1, 2) for i in range(1, n + 1)]
+    data = np.column_stack([t, q.reshape(rows, -1)])
+    data[-1, 3] = np.nan
+    spec = MetricSpec(period_s=1.0, n_arms=2, arm=1, element=5, scale_e=1.0, scale_de=1.0, reach_radius=0.1,
+                      v1=0.5, v2=10.0, n_segments=n, delta=DELTA, bases=tuple(map(tuple, BASES)))
+    got = posture_metrics(names, data, spec)
+    want = posture_metrics(names, data[:-1], spec)
+    assert got == want
+    assert all(v is not None and math.isfinite(v) for v in got.values())

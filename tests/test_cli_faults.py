@@ -170,6 +170,8 @@ def test_interrupted_run_keeps_what_was_recorded(tmp_path, moment, sig):
         assert not summary["completed"] and not (out / "conventional").exists()
     else:  # the finished DSMC run is never lost because the baseline (or the figures) was interrupted
         assert summary["completed"] and summary["simulated_time_s"] == pytest.approx(10.0)
+        # what the figure workers drew of the DSMC run while the baseline ran is gone with the figures
+        assert summary["figures"] is False and not (out / "figures").exists()
     if moment == "conventional run [":
         base = json.loads((out / "conventional" / "summary.json").read_text())
         assert base["interrupted"] is True and not base["completed"]

@@ -8,6 +8,7 @@ boxes.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -353,3 +354,39 @@ def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
     closing.start()
     closing.join(30.0)
     assert not closing.is_alive(), "the second close() waits for futures that never complete"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
+    """A CLI killed outright (SIGKILL) leaves no worker drawing into a run directory that is then removed."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text("import sys, time\n"
+                      "from cosim.rendering import FigureWorker\n"
+                      "if __name__ == '__main__':\n"
+                      "    w = FigureWorker(2)\n"
+                      "    print(' '.join(str(p.pid) for p in w._pool._processes.values()), flush=True)\n"
+                      "    time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                              cwd=Path(__file__).resolve().parents[1])
+    pids = [int(p) for p in parent.stdout.readline().split()]
+    assert len(pids) == 2
+    time.sleep(1.0)  # the workers are past their initializer
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(10)
+    end = time.monotonic() + 10
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return Path(f"/proc/{pid}/status").read_text().find("State:\tZ") < 0  # a zombie is ended
+
+    while any(alive(p) for p in pids) and time.monotonic() < end:
+        time.sleep(0.1)
+    assert not [p for p in pids if alive(p)], "a figure worker outlived its killed parent"
