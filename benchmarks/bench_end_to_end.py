@@ -48,6 +48,11 @@ def run_once(out: Path, scenario: str | None, env: dict[str, str], *extra: str) 
     return wall, json.loads((out / "summary.json").read_text())
 
 
+def simulations(summary: dict) -> float:
+    """Wall seconds of a command's simulations: its run and, when there is one, the conventional baseline."""
+    return summary["wall_time_s"] + (summary.get("conventional") or {}).get("wall_time_s", 0.0)
+
+
 def output_size(out: Path) -> tuple[int, list[tuple[int, str]]]:
     files = [(p.stat().st_size, str(p.relative_to(out))) for p in out.rglob("*") if p.is_file()]
     return sum(s for s, _ in files), sorted(files, reverse=True)
@@ -69,10 +74,10 @@ def main() -> None:
             # the same command without figures, just before: its simulations run alone (no figure worker beside)
             wall, summary = run_once(tmp / f"bare{i}", args.scenario, env, "--no-figures")
             bare_totals.append(wall)
-            bare_sims.append(summary["wall_time_s"] + (summary.get("conventional") or {}).get("wall_time_s", 0.0))
+            bare_sims.append(simulations(summary))
             out = tmp / f"run{i}"
             wall, summary = run_once(out, args.scenario, env)
-            sim = summary["wall_time_s"] + (summary.get("conventional") or {}).get("wall_time_s", 0.0)
+            sim = simulations(summary)
             timings = summary["timings_s"]
             totals.append(wall)
             sims.append(sim)

@@ -33,11 +33,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"tentacle-cosim run: interrupted by {summary.get('interrupted_by')}: {summary.get('interruption')}; "
               f"what was recorded is in {out}/ (summary.json: \"interrupted\": true)", file=sys.stderr)
         return EXIT_INTERRUPTED
-    keys = ["rms_error_cycle1_m", "rms_error_cycle2_m", "max_abs_force_N", "max_constraint_drift_m",
-            "reach_time_dsmc_s", "reach_time_conventional_s", "real_time_factor"]
-    shown = {k: summary.get(k) for k in keys if k in summary}
-    print(json.dumps(shown, indent=2))
-    print(f"results in {out}/ (results.csv, summary.json, figures/)")
+    return _report(summary, ["rms_error_cycle1_m", "rms_error_cycle2_m", "max_abs_force_N", "max_constraint_drift_m",
+                             "reach_time_dsmc_s", "reach_time_conventional_s", "real_time_factor"],
+                   f"results in {out}/ (results.csv, summary.json, figures/)")
+
+
+def _report(summary: dict, keys: list[str], where: str) -> int:
+    """Print the ``keys`` of a finished run's summary and ``where`` its files are; the exit status."""
+    print(json.dumps({k: summary.get(k) for k in keys if k in summary}, indent=2))
+    print(where)
     if not summary.get("completed", False):
         print(f"run did not complete: {summary.get('message')}", file=sys.stderr)
         return 1
@@ -59,14 +63,9 @@ def _run_ssp(args: argparse.Namespace) -> int:
     if summary.get("interrupted"):
         print(f"tentacle-cosim run: interrupted; what was recorded is in {out}/", file=sys.stderr)
         return EXIT_INTERRUPTED
-    keys = ["rms_error_cycle1_m", "rms_error_cycle2_m", "max_abs_force_N", "max_constraint_drift_m", "ordering",
-            "step_s", "real_time_factor"]
-    print(json.dumps({k: summary.get(k) for k in keys if k in summary}, indent=2))
-    print(f"results in {out}/ (results.csv, summary.json)")
-    if not summary.get("completed", False):
-        print(f"run did not complete: {summary.get('message')}", file=sys.stderr)
-        return 1
-    return 0
+    return _report(summary, ["rms_error_cycle1_m", "rms_error_cycle2_m", "max_abs_force_N", "max_constraint_drift_m",
+                             "ordering", "step_s", "real_time_factor"],
+                   f"results in {out}/ (results.csv, summary.json)")
 
 
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -112,10 +111,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         if manifest is not None:
             write_manifest(directory, manifest.get("run_id", ""))
     except BaseException:
-        if worker is not None:
-            worker.close(wait=False)
-            worker = None
-        remove_temporaries(directory)  # a worker ended at once may leave a temporary file behind
+        remove_temporaries(directory)  # render_all ended the worker at once: it may leave a temporary file behind
         raise
     finally:
         if worker is not None:

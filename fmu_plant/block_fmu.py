@@ -41,6 +41,7 @@ from fmu_plant.build import (
     shared_library_suffix,
 )
 from fmu_plant.cache import HIDDEN_FLAGS, cache_root, compile_shared, content_key, entry_valid, record_entry
+from fmu_plant.fmi3 import render_build_description
 from fmu_plant.variables import (
     INPUT,
     OUTPUT,
@@ -259,23 +260,6 @@ def render_block_description_fmi3(model: BlockModel, table: list[Variable], guid
     return "\n".join(lines) + "\n"
 
 
-def render_build_description(model: BlockModel, sources: list[str]) -> str:
-    """``sources/buildDescription.xml`` of the FMI 3.0 block FMU."""
-    lines = [
-        '<?xml version="1.0" encoding="UTF-8"?>',
-        '<fmiBuildDescription fmiVersion="3.0">',
-        f'  <BuildConfiguration modelIdentifier="{model.identifier}"'
-        ' description="Co-Simulation shared library; link the C math library (-lm)">',
-        '    <SourceFileSet language="C99">',
-    ]
-    lines += [f"      <SourceFile name={quoteattr(s)}/>" for s in sources]
-    lines.append('      <IncludeDirectory name="."/>')
-    lines.append("    </SourceFileSet>")
-    lines.append("  </BuildConfiguration>")
-    lines.append("</fmiBuildDescription>")
-    return "\n".join(lines) + "\n"
-
-
 # -- code generation and build --------------------------------------------------------------
 
 
@@ -362,7 +346,8 @@ def build_block_fmu(kind: str, scenario: object, fmi_version: int = 2, force: bo
                 (tmp / name).write_text(text)
             sources = [*SOURCES, WRAPPER_SOURCES[version]]
             if version == "3":
-                (tmp / "buildDescription.xml").write_text(render_build_description(model, sources))
+                (tmp / "buildDescription.xml").write_text(
+                    render_build_description(sources, model.identifier, "Co-Simulation shared library"))
             lib = tmp / (model.identifier + shared_library_suffix())
             include_dirs = [tmp, fmi_include_dir(version)]
             check_warnings([tmp / s for s in sources if s != "model_functions.c"], include_dirs)

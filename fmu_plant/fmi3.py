@@ -99,13 +99,17 @@ def render_model_description_fmi3(model: PlantModel, table: list[Variable], guid
     return "\n".join(lines) + "\n"
 
 
-def render_build_description(sources: list[str]) -> str:
-    """Render ``sources/buildDescription.xml`` (one C99 source file set, headers in ``sources/``)."""
+def render_build_description(sources: list[str], identifier: str = MODEL_IDENTIFIER,
+                             what: str = "Model Exchange and Co-Simulation in one shared library") -> str:
+    """Render ``sources/buildDescription.xml`` (one C99 source file set, headers in ``sources/``).
+
+    ``identifier`` and ``what`` (the configuration's description) default to the plant FMU's.
+    """
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         '<fmiBuildDescription fmiVersion="3.0">',
-        f'  <BuildConfiguration modelIdentifier="{MODEL_IDENTIFIER}"'
-        ' description="Model Exchange and Co-Simulation in one shared library; link the C math library (-lm)">',
+        f'  <BuildConfiguration modelIdentifier={quoteattr(identifier)}'
+        f' description={quoteattr(what + "; link the C math library (-lm)")}>',
         '    <SourceFileSet language="C99">',
     ]
     lines += [f"      <SourceFile name={quoteattr(s)}/>" for s in sources]
