@@ -7,18 +7,22 @@ only) twice, in one invocation:
    code a sweep worker runs (``run_point``: one assembled loop, built before the
    timing as the workers build theirs in the sweep's start-up, kept and reset
    from point to point, run, summarize);
-2. as ``tentacle-cosim sweep`` does it: an embedded local Dask cluster of
-   ``--workers`` processes (default 2), into a temporary directory.
+2. with ``tentacle-cosim sweep``, the command a user runs, in a new process
+   each time: an embedded local Dask cluster of ``--workers`` processes (default
+   2) forked from a server that imports the toolchain while the sweep is planned
+   (:mod:`cosim.worker_server`), into a temporary directory, without the figure.
 
-It prints both wall times and the speed-up, with and without the cluster's
-start-up (spawning the worker processes, importing the toolchain and assembling
-the loop in them) and shutdown (closing the worker processes after the last run),
-and the throughput the machine offers to that many concurrent processes right
-now (a shared machine offers less than its CPU count), for a pure-Python loop
-(``available``) and for sweep points run by plain processes without Dask
-(``ceiling``: what the cores give this workload), and checks that both
-give the same metrics. The FMU and the controllers' C come from the build
-cache (warmed before timing), so neither side compiles.
+It prints both wall times (the sweep's from its ``sweep.json``: from the start
+of the sweep, after its plan, to its end) and the speed-up end to end, without
+the cluster's start-up (starting the worker processes and assembling the loop in
+them), and without start-up and shutdown (closing the worker processes after
+the last run); the whole command's wall time (interpreter start, imports, plan,
+sweep, table); and the throughput the machine offers to that many concurrent
+processes right now (a shared machine offers less than its CPU count), for a
+pure-Python loop (``available``) and for sweep points run by plain processes
+without Dask (``ceiling``: what the cores give this workload). It checks that
+both sides give the same metrics. The FMU and the controllers' C come from the
+build cache (warmed before timing), so neither side compiles.
 
 It also prints the median wall time of one run (the simulation alone) on
 each side: a loop slower inside a worker than in this process shows there.
@@ -115,6 +119,28 @@ def sequential(plan) -> tuple[float, list[dict]]:
     return time.perf_counter() - started, rows
 
 
+def cli_sweep(grid: str, sets: list[str], workers: int) -> tuple[float, dict, list[dict]]:
+    """Run ``tentacle-cosim sweep`` in a new process: (its wall seconds, its sweep.json, its rows)."""
+    import json
+    import subprocess
+    import sys
+
+    from cosim.sweep import DEFINITION, read_table
+
+    with tempfile.TemporaryDirectory() as tmp:
+        command = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "sweep",
+                   "--grid", grid, *[f"--set={s}" for s in sets], "--workers", str(workers), "--out", tmp,
+                   "--no-figure", "--quiet"]
+        started = time.perf_counter()
+        proc = subprocess.run(command, capture_output=True, text=True, check=False)
+        wall = time.perf_counter() - started
+        if proc.returncode != 0:
+            raise RuntimeError(f"tentacle-cosim sweep exited {proc.returncode}: {proc.stderr.strip()[-2000:]}")
+        with open(os.path.join(tmp, DEFINITION)) as f:
+            definition = json.load(f)
+        return wall, definition, read_table(tmp)[1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=8, help="points of the mass grid (default 8)")
@@ -124,56 +150,67 @@ def main() -> None:
     args = ap.parse_args()
 
     from cosim.run import assemble
-    from cosim.sweep import METRICS, plan_sweep, run_sweep
+    from cosim.sweep import METRICS, plan_sweep
 
     sets = ["controller.compare_conventional=false"] + ([f"simulation.stop={args.stop}"] if args.stop else [])
-    plan = plan_sweep(None, [f"object.m=0.8:1.4:{args.points}"], sets)
+    grid = f"object.m=0.8:1.4:{args.points}"
+    plan = plan_sweep(None, [grid], sets)
     first = plan.points[0]
     assemble(first.scenario, fmu_path=plan.plants[first.plant].path).master.plant.close()  # warm the build cache
     stop = float(first.scenario.data["simulation"]["stop"])
     print(f"mass sweep: {len(plan.points)} points of {stop:.3f} s simulated (1 ms steps), DSMC only; "
           f"{os.cpu_count()} CPUs on this machine, load average {os.getloadavg()[0]:.2f}")
-    print(f"  {'':>6} {'available':>9} {'ceiling':>8} {'sequential':>10} {'sweep':>7} {'start-up':>8} {'runs':>6} "
-          f"{'shutdown':>8} {'speed-up':>8} {'w/o both':>8} {'one run':>8} {'(worker)':>8}")
+    print(f"  {'':>3} {'available':>9} {'ceiling':>7} {'sequential':>10} {'sweep':>6} {'start-up':>8} {'runs':>5} "
+          f"{'shutdown':>8} {'speed-up':>8} {'w/o s-u':>7} {'w/o both':>8} {'command':>7} {'one run':>7} "
+          f"{'(worker)':>8}")
     results = []
     ideal = min(args.workers, os.cpu_count() or 1)
+    timing = {"wall_time_s", "real_time_factor"}
     for r in range(args.repeats):
         before = effective_cores(args.workers)
         ceiling = workload_ceiling(plan, args.workers)
         seq_wall, seq_rows = sequential(plan)
-        with tempfile.TemporaryDirectory() as tmp:
-            report = run_sweep(plan, tmp, workers=args.workers, show_progress=False, figure=False)
-        if report.counts["ok"] != len(plan.points):
-            raise RuntimeError(f"sweep: expected every run ok, got {report.counts}")
+        command_wall, sweep, rows = cli_sweep(grid, sets, args.workers)
+        if sweep["counts"]["ok"] != len(plan.points):
+            raise RuntimeError(f"sweep: expected every run ok, got {sweep['counts']}")
         cores = min(before, effective_cores(args.workers))
-        compute = report.wall_time_s - report.startup_s - report.shutdown_s
-        quiet = cores >= 0.85 * ideal
-        seq_run = statistics.median(row["wall_time_s"] for row in seq_rows)
-        sweep_run = statistics.median(row["wall_time_s"] for row in report.rows)
-        results.append((seq_wall / report.wall_time_s, seq_wall / compute, cores, quiet, seq_run, sweep_run,
-                        ceiling))
-        print(f"  {'#' + str(r + 1):>6} {cores:8.2f}x {ceiling:7.2f}x {seq_wall:9.2f}s {report.wall_time_s:6.2f}s "
-              f"{report.startup_s:7.2f}s {compute:5.2f}s {report.shutdown_s:7.2f}s {results[-1][0]:7.2f}x "
-              f"{results[-1][1]:7.2f}x "
-              f"{seq_run:7.3f}s {sweep_run:7.3f}s" + ("" if quiet else "  (machine shared: contended)"))
-        by_mass = {row["object.m"]: row for row in report.rows}
-        timing = {"wall_time_s", "real_time_factor"}
+        wall, startup, shutdown = sweep["wall_time_s"], sweep["startup_s"], sweep["shutdown_s"]
+        compute = wall - startup - shutdown
+        x = {"e2e": seq_wall / wall, "no_startup": seq_wall / (wall - startup), "no_both": seq_wall / compute,
+             "cores": cores, "quiet": cores >= 0.85 * ideal, "ceiling": ceiling, "startup": startup,
+             "seq_run": statistics.median(row["wall_time_s"] for row in seq_rows),
+             "sweep_run": statistics.median(row["wall_time_s"] for row in rows)}
+        results.append(x)
+        print(f"  {'#' + str(r + 1):>3} {cores:8.2f}x {ceiling:6.2f}x {seq_wall:9.2f}s {wall:5.2f}s "
+              f"{startup:7.2f}s {compute:4.2f}s {shutdown:7.2f}s {x['e2e']:7.2f}x {x['no_startup']:6.2f}x "
+              f"{x['no_both']:7.2f}x {command_wall:6.2f}s {x['seq_run']:6.3f}s {x['sweep_run']:7.3f}s"
+              + ("" if x["quiet"] else "  (machine shared: contended)"))
+        by_mass = {row["object.m"]: row for row in rows}
         differ = sorted({k for row in seq_rows for k in METRICS if k not in timing
-                         and by_mass[row["object.m"]][k] != row[k]})
+                         and not _same(by_mass[row["object.m"]][k], row[k])})
         if differ:
             raise RuntimeError(f"sweep and sequential runs differ in {', '.join(differ[:5])}")
-    for label, kept in (("all pairs", results), ("the uncontended pairs", [x for x in results if x[3]])):
+    for label, kept in (("all pairs", results), ("the uncontended pairs", [x for x in results if x["quiet"]])):
         if not kept or (label != "all pairs" and len(kept) == len(results)):
             continue
-        med = [statistics.median(x[k] for x in kept) for k in (0, 1, 2, 4, 5, 6)]
-        print(f"  median over {label} ({len(kept)}) with {args.workers} worker processes: {med[0]:.2f}x end to "
-              f"end, {med[1]:.2f}x without the cluster's start-up and shutdown; {med[2]:.2f}x available, "
-              f"{med[5]:.2f}x ceiling "
-              f"of this workload; one run {med[3]:.3f} s in this process, {med[4]:.3f} s in a worker")
+        med = {k: statistics.median(x[k] for x in kept) for k in kept[0] if k != "quiet"}
+        print(f"  median over {label} ({len(kept)}) with {args.workers} worker processes: {med['e2e']:.2f}x end "
+              f"to end, {med['no_startup']:.2f}x without the cluster's start-up ({med['startup']:.2f} s), "
+              f"{med['no_both']:.2f}x without start-up and shutdown; {med['cores']:.2f}x available, "
+              f"{med['ceiling']:.2f}x ceiling of this workload; one run {med['seq_run']:.3f} s in this process, "
+              f"{med['sweep_run']:.3f} s in a worker")
     print("  (available: the throughput of that many concurrent CPU-bound processes against one, the lower of "
           "the measures just before and after the pair; below the CPU count when the machine is shared.\n"
           "   ceiling: the same for that many plain processes running sweep points (no Dask): what the cores "
-          "give this workload, which competes for what they share)")
+          "give this workload, which competes for what they share.\n"
+          "   sweep, start-up, runs, shutdown: from the command's sweep.json; command: the whole command)")
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal metric values, the sweep's read back from its CSV (exact: doubles are written in full)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return float(a) == float(b)
 
 
 if __name__ == "__main__":  # the local cluster spawns worker processes: guard the entry point

@@ -44,6 +44,12 @@ warm. Each run executes the scenario's ``controller.type`` only
 (``controller.compare_conventional`` is ignored: sweep ``controller.type`` to
 compare).
 
+The local cluster's worker processes are forked from a server process that
+has imported the toolchain (:mod:`cosim.worker_server`; ``tentacle-cosim
+sweep`` starts it before planning, so its imports overlap the plan), not
+spawned as new interpreters that each import it again; where the platform
+has no fork server, they are spawned.
+
 A run ends as ``ok`` (completed), ``diverged`` (started and stopped early: the
 divergence check of ``tentacle-cosim run`` or a plant error during the run) or
 ``failed`` (could not be built or started, or its worker was lost more often
@@ -90,7 +96,6 @@ controllers' generated C (compiled once per machine, then reused).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import csv
 import hashlib
@@ -923,24 +928,26 @@ class _Cluster:
         else:
             import dask
 
+            from cosim import worker_server
+
             n = workers or os.cpu_count() or 1
+            environ = worker_environment()
+            # Workers forked from a server that has imported the toolchain (cosim.worker_server): 0.15-0.2 s
+            # of CPU each instead of about 1 s for a spawned interpreter's imports (measured).
+            method = worker_server.start(environ)
             # No statistical profiler in the workers: it samples the running task's stack every 10 ms,
             # which slows a pure-Python loop like ours (measured 10-30 % of a run's CPU time).
-            # The worker processes start with SIGINT ignored (inherited): Ctrl-C reaches the whole process
-            # group, and only this process handles it (cancels the runs, then closes the cluster).
-            # Nor Dask's MALLOC_TRIM_THRESHOLD_ = 64 KiB for the worker processes: glibc then hands every freed
-            # block above 64 KiB back to the system, and each step's and each metric's temporaries fault their
-            # pages in again: a point cost 0.9-1.2 s of CPU in a worker instead of 0.55-0.8 s (measured).
-            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
-                       if k != "MALLOC_TRIM_THRESHOLD_"}
             # And fewer wake-ups of a worker's event loop while a run holds the GIL: its tick (20 ms), memory
             # monitor (100 ms) and system monitor (500 ms) each take the GIL from the run; at 1-2 s an 8-point
             # sweep on 2 workers took 5-7 % less time (measured; the memory limit is then enforced within 2 s).
+            # The worker processes start with SIGINT ignored (see worker_server.sigint_ignored).
             with dask.config.set({"distributed.worker.profile.enabled": False,
+                                  "distributed.worker.multiprocessing-method": method,
                                   "distributed.admin.tick.interval": "1s",
                                   "distributed.worker.memory.monitor-interval": "2s",
                                   "distributed.admin.system-monitor.interval": "2s",
-                                  "distributed.nanny.pre-spawn-environ": environ}), _sigint_ignored(), \
+                                  "distributed.nanny.pre-spawn-environ": environ}), \
+                    worker_server.sigint_ignored(), \
                     warnings.catch_warnings():
                 # The in-process scheduler's HTTP server falls back to another port when 8787 is taken
                 # (another cluster on this machine) and warns; the sweep does not use that server.
@@ -973,20 +980,20 @@ class _Cluster:
                 self.cluster.close()
 
 
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Ignore SIGINT in this block (main thread only; elsewhere nothing changes)."""
-    import signal
-    import threading
+def worker_environment() -> dict[str, str]:
+    """Environment variables of the local cluster's worker processes, set before they start.
 
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    Dask's ``distributed.nanny.pre-spawn-environ`` (one BLAS/OpenMP thread per
+    worker) without its ``MALLOC_TRIM_THRESHOLD_ = 64 KiB``: glibc then hands every
+    freed block above 64 KiB back to the system, and each step's and each metric's
+    temporaries fault their pages in again: a point cost 0.9-1.2 s of CPU in a worker
+    instead of 0.55-0.8 s (measured).
+    """
+    import dask
+    import distributed  # noqa: F401 - registers Dask's distributed configuration
+
+    return {k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+            if k != "MALLOC_TRIM_THRESHOLD_"}
 
 
 def _import_toolchain() -> None:
@@ -1403,6 +1410,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise SweepError("--scheduler: expected an address like tcp://host:8786")
     from cosim.run import verify_build_cache
 
+    if args.scheduler is None:  # the local workers' fork server imports the toolchain while the plan is made
+        from cosim import worker_server
+
+        worker_server.start(worker_environment())
     verify_build_cache()  # writable, no corrupt entry: before the plan builds the FMU
     plan = plan_sweep(args.scenario, args.grid or [], args.set or [], args.samples, args.seed,
                       max_points=args.max_points)
