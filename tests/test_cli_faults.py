@@ -467,6 +467,38 @@ def test_interrupted_sweep_prints_one_line_and_resumes(tmp_path):
     assert finished_before >= 1, again.stdout
 
 
+def _session_processes(sid: int) -> list[int]:
+    """The live (not zombie) processes of session ``sid`` (Linux: from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # fields after the name: state, ppid, pgrp, session
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the process table from /proc")
+def test_a_killed_sweep_leaves_no_worker_or_fork_server_behind(tmp_path):
+    """SIGKILL gives the CLI no chance to close its cluster: the workers and their fork server end on their own."""
+    args = ["sweep", "--grid", "object.m=0.8:1.4:4", "--set", "simulation.stop=6", "--set",
+            "controller.compare_conventional=false", "--workers", "2", "--out", str(tmp_path / "s"), "--no-figure"]
+    run = Running(*args, group=True)  # a session of its own: every process it starts is in it
+    run.wait_for("sweep 1/4")
+    assert len(_session_processes(run.proc.pid)) >= 4  # the CLI, the fork server, two workers (and helpers)
+    run.proc.kill()
+    run.finish()
+    end = time.monotonic() + 30
+    while _session_processes(run.proc.pid) and time.monotonic() < end:
+        time.sleep(0.2)
+    left = {pid: Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")[:200]
+            for pid in _session_processes(run.proc.pid)}
+    assert not left, f"processes outlived the killed sweep: {left}"
+
+
 def test_manifest_lists_every_file_of_a_run(tmp_path):
     out = tmp_path / "results"
     proc = cli("run", "--out", str(out), *SHORT, "--no-figures")
