@@ -43,6 +43,19 @@ def _timed(fn: Callable[[], object]) -> tuple[float, float, object]:
     return time.perf_counter() - w0, time.process_time() - c0, out
 
 
+def python_loop_ns() -> float:
+    """Nanoseconds per iteration of a plain Python loop of additions: this machine's speed right now.
+
+    Printed beside the figures so that runs on different days (or hosts) of a
+    shared machine can be compared: the closed loop is mostly interpreter work.
+    """
+    started = time.perf_counter()
+    s = 0
+    for i in range(2_000_000):
+        s += i
+    return (time.perf_counter() - started) / 2_000_000 * 1e9
+
+
 def _run(scn, fmu, stop: float):
     asm = assemble(scn, fmu_path=fmu)
     check = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))
@@ -113,7 +126,9 @@ def main() -> None:
     runs: dict[str, list[tuple[float, float]]] = {name: [] for name in scenarios}
     parts: dict[str, list[tuple[float, float]]] = {}
     n_steps = 0
+    loop_ns = []
     for _ in range(args.repeats):  # interleaved, so that every measurement sees the same machine load
+        loop_ns.append(python_loop_ns())
         for name, scn in scenarios.items():
             wall, cpu, res, master = _run(scn, fmu, stop)
             n_steps = res.steps
@@ -127,7 +142,9 @@ def main() -> None:
 
     print(f"closed-loop paper scenario: {stop:.3f} s simulated, {n_steps} steps of 1 ms, force distribution "
           f"every step; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
-    print(f"  medians of {args.repeats} interleaved repeats; wall time, and this process's CPU time")
+    print(f"  medians of {args.repeats} interleaved repeats; wall time, and this process's CPU time; a plain "
+          f"Python loop takes {statistics.median(loop_ns):.0f} ns per iteration here now "
+          f"({min(loop_ns):.0f}-{max(loop_ns):.0f})")
     for name in scenarios:
         wall, cpu = med(runs[name], 0), med(runs[name], 1)
         print(f"  {name:16s} real-time factor {1e-3 / wall:6.1f}x ({wall * 1e6:5.1f} us per communication step), "
