@@ -65,7 +65,7 @@ def effective_cores(n: int) -> float:
 
 def _points_in_process(task: dict, data: bytes, n: int) -> float:
     """Seconds per point of ``n`` runs of ``task`` from a ready loop, in this process (a pool worker)."""
-    from cosim.sweep import prime_worker, run_point
+    from cosim.sweep_worker import prime_worker, run_point
 
     prime_worker(task, data)
     run_point(task, data)  # the first run after the build
@@ -85,7 +85,7 @@ def workload_ceiling(plan, n: int, runs: int = 2) -> float:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from cosim.sweep import point_task
+    from cosim.sweep_worker import point_task
 
     first = plan.points[0]
     args = (point_task(plan, first), plan.plants[first.plant].data, runs)
@@ -99,12 +99,12 @@ def workload_ceiling(plan, n: int, runs: int = 2) -> float:
 def sequential(plan) -> tuple[float, list[dict]]:
     """Run the points of ``plan`` one after another in this process, as one worker runs them.
 
-    The same code as a sweep worker (:func:`cosim.sweep.run_point`, which keeps one
+    The same code as a sweep worker (:func:`cosim.sweep_worker.run_point`, which keeps one
     assembled loop and resets it from point to point). The loop is assembled first,
     untimed, as each worker assembles it during the sweep's start-up
-    (:func:`cosim.sweep.prime_worker`): both sides are timed from a ready loop.
+    (:func:`cosim.sweep_worker.prime_worker`): both sides are timed from a ready loop.
     """
-    from cosim.sweep import point_task, prime_worker, release_worker_loop, run_point
+    from cosim.sweep_worker import point_task, prime_worker, release_worker_loop, run_point
 
     release_worker_loop()
     first = plan.points[0]
@@ -125,7 +125,7 @@ def cli_sweep(grid: str, sets: list[str], workers: int) -> tuple[float, dict, li
     import subprocess
     import sys
 
-    from cosim.sweep import DEFINITION, read_table
+    from cosim.sweep_table import DEFINITION, read_table
 
     with tempfile.TemporaryDirectory() as tmp:
         command = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "sweep",
@@ -150,7 +150,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from cosim.run import assemble
-    from cosim.sweep import METRICS, plan_sweep
+    from cosim.sweep_plan import plan_sweep
+    from cosim.sweep_table import METRICS
 
     sets = ["controller.compare_conventional=false"] + ([f"simulation.stop={args.stop}"] if args.stop else [])
     grid = f"object.m=0.8:1.4:{args.points}"

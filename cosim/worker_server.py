@@ -28,7 +28,7 @@ from pathlib import Path
 
 #: Modules the server imports before it forks any worker: what a sweep worker runs.
 PRELOAD = ("distributed", "numpy", "casadi", "fmpy", "controllers.dsmc", "controllers.force_distribution",
-           "controllers.trajectory", "cosim.metrics", "cosim.run", "cosim.sweep")
+           "controllers.trajectory", "cosim.metrics", "cosim.run", "cosim.sweep_worker")
 
 #: The toolchain's packages, whose sources decide whether a running server is current.
 _PACKAGES = ("cosim", "controllers", "fmu_plant")

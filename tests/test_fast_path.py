@@ -232,24 +232,24 @@ def test_desired_joint_trajectory_equals_stepping_the_compiled_function():
 
 
 def test_a_sweep_worker_reuses_its_loop_and_gets_the_rows_of_fresh_loops():
-    from cosim import sweep
+    from cosim import sweep_worker
+    from cosim.sweep_plan import plan_sweep
 
-    plan = sweep.plan_sweep(None, ["object.m=0.8,1.3"], ["simulation.stop=0.2",
-                                                          "controller.compare_conventional=false"])
+    plan = plan_sweep(None, ["object.m=0.8,1.3"], ["simulation.stop=0.2", "controller.compare_conventional=false"])
     fmu = next(iter(plan.plants.values())).data
 
     def row(p, fresh: bool) -> dict:
         if fresh:
-            sweep._WORKER_LOOP.clear()
-        out = sweep.run_point(sweep.point_task(plan, p), fmu)
+            sweep_worker._WORKER_LOOP.clear()
+        out = sweep_worker.run_point(sweep_worker.point_task(plan, p), fmu)
         assert out["status"] == "ok", out["error"]
         return {k: v for k, v in out.items() if k not in ("wall_time_s", "real_time_factor")}
 
     light, heavy = plan.points
     fresh = [row(light, True), row(heavy, True)]
-    loop = sweep._WORKER_LOOP[0][1].master
+    loop = sweep_worker._WORKER_LOOP[0][1].master
     reused = [row(light, False), row(heavy, False), row(light, False)]
-    assert sweep._WORKER_LOOP[0][1].master is loop  # one loop for the three runs
+    assert sweep_worker._WORKER_LOOP[0][1].master is loop  # one loop for the three runs
     assert reused == [fresh[0], fresh[1], fresh[0]]
     assert fresh[0]["max_error_m"] != fresh[1]["max_error_m"]  # the mass reached the plant
-    sweep._WORKER_LOOP.clear()
+    sweep_worker._WORKER_LOOP.clear()

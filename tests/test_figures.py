@@ -255,7 +255,8 @@ def test_animation_labels_the_arms_marks_the_bases_and_crops(paper_run):
 
 
 def test_sweep_figure_reads_at_a_glance(tmp_path):
-    from cosim.sweep import DEFINITION, sweep_figure, write_table
+    from cosim.sweep_figure import sweep_figure
+    from cosim.sweep_table import DEFINITION, write_table
 
     keys = ["object.m"]
     (tmp_path / DEFINITION).write_text(json.dumps({"keys": keys, "mode": "grid", "units": {"object.m": "kg"},

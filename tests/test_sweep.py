@@ -18,20 +18,10 @@ import pytest
 
 from cosim import cli
 from cosim.scenario import ScenarioError
-from cosim.sweep import (
-    DEFINITION,
-    TABLE,
-    SweepError,
-    columns,
-    expand,
-    parse_grid,
-    plan_sweep,
-    read_table,
-    run_point,
-    run_sweep,
-    target_of,
-    write_table,
-)
+from cosim.sweep import run_sweep
+from cosim.sweep_plan import SweepError, expand, parse_grid, plan_sweep, target_of
+from cosim.sweep_table import DEFINITION, TABLE, columns, read_table, write_table
+from cosim.sweep_worker import run_point
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["simulation.stop=0.3", "controller.compare_conventional=false"]
@@ -237,7 +227,7 @@ def test_grid_and_set_of_the_same_key_is_an_error():
 
 def test_figure_of_a_sample_over_a_categorical_first_key(tmp_path):
     """sweep.png from the saved table alone: categories on x, failed points marked, no cycle values."""
-    from cosim.sweep import plot_sweep
+    from cosim.sweep_figure import plot_sweep
 
     keys = ["controller.type", "object.m"]
     (tmp_path / DEFINITION).write_text(json.dumps({"keys": keys, "mode": "monte-carlo", "units": {}}))

@@ -1,0 +1,186 @@
+"""What runs on a sweep worker: one point of the sweep, from its task to its row.
+
+The functions here are submitted to the Dask workers by reference (module
+path), and :mod:`cosim.worker_server` imports this module in the server the
+local workers are forked from.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import socket
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from cosim.recorder import write_atomic
+from cosim.scenario import Scenario
+from cosim.sweep_plan import Point, SweepPlan, content_hash
+from cosim.sweep_table import METRICS, table_cell
+
+_LOCAL_FMUS: dict[str, Path] = {}
+
+
+def fmu_payload(data: bytes) -> bytes:
+    """The plant FMU's bytes, as a task of their own (recomputable if a worker is lost)."""
+    return data
+
+
+def local_fmu(data: bytes, sha256: str, name: str) -> Path:
+    """Write the shipped FMU bytes to this machine's temporary directory once per content hash.
+
+    Parameters
+    ----------
+    data : bytes
+        The FMU file.
+    sha256 : str
+        Its SHA-256 (hex), checked once per process.
+    name : str
+        The FMU's file name (kept as a suffix, for the logs).
+
+    Returns
+    -------
+    Path
+        The local ``.fmu`` file.
+    """
+    if sha256 in _LOCAL_FMUS and _LOCAL_FMUS[sha256].is_file():
+        return _LOCAL_FMUS[sha256]
+    if hashlib.sha256(data).hexdigest() != sha256:
+        raise ValueError(f"plant FMU: expected bytes of SHA-256 {sha256[:12]}..., got others")
+    path = Path(tempfile.gettempdir()) / "tentacle-cosim-sweep" / f"{sha256[:20]}-{name}"
+    if not (path.is_file() and path.stat().st_size == len(data)):
+        write_atomic(path, data)  # a temporary file and a rename: safe between workers
+    _LOCAL_FMUS[sha256] = path
+    return path
+
+
+def point_task(plan: SweepPlan, p: Point) -> dict[str, Any]:
+    """The task of :func:`run_point` for the point ``p`` of ``plan`` (plain data, sent to a worker)."""
+    return {"run": p.run, "point": p.point, "values": p.values, "scenario": p.scenario.data,
+            "source": p.scenario.source, "fmu_sha256": p.plant, "fmu_name": plan.plants[p.plant].path.name}
+
+
+#: This process's assembled loop: (key, assembly); see :func:`worker_loop`.
+_WORKER_LOOP: list[tuple[str, Any]] = []
+
+
+def _loop_key(scn: Scenario, path: Path) -> str:
+    """Everything an assembled loop depends on except the plant's start values (``plant.parameters``)."""
+    data = {**scn.data, "plant": {k: v for k, v in scn.data["plant"].items() if k != "parameters"}}
+    return content_hash(str(path), json.dumps(data, sort_keys=True, default=repr))
+
+
+def worker_loop(scn: Scenario, path: Path) -> Any:
+    """The assembled loop (blocks, wiring, plant) of ``scn``, kept from point to point in this process.
+
+    Points of a sweep over plant parameters (``object.m``, ``arm1.c[3]``)
+    differ only in the plant's start values: the loop built for the first
+    point is reused, with the new values (:func:`cosim.run.with_plant_parameters`);
+    ``Master.run`` resets the blocks and initializes the plant anew at the start of
+    every run, so a run does not see its predecessor. Any other difference
+    (a gain, the step, the controller) builds a new loop, which replaces the kept one.
+    """
+    from cosim.run import assemble, with_plant_parameters
+
+    key = _loop_key(scn, path)
+    if _WORKER_LOOP and _WORKER_LOOP[0][0] == key:
+        return with_plant_parameters(_WORKER_LOOP[0][1], scn)
+    _WORKER_LOOP.clear()  # the old loop goes before the new one is built (its plant holds a library)
+    asm = assemble(scn, fmu_path=path)
+    _WORKER_LOOP.append((key, asm))
+    return asm
+
+
+def prime_worker(task: Mapping[str, Any], fmu_data: bytes) -> None:
+    """Assemble this worker's kept loop for ``task`` (see :func:`worker_loop`) without running it.
+
+    A point that cannot be assembled is left to its run, which records the error.
+    """
+    path = local_fmu(fmu_data, task["fmu_sha256"], task["fmu_name"])
+    data = copy.deepcopy(dict(task["scenario"]))
+    data["plant"]["fmu"] = str(path)
+    try:
+        worker_loop(Scenario(data, task["source"]), path)
+    except (ValueError, TypeError, RuntimeError):
+        release_worker_loop()
+
+
+def release_worker_loop() -> None:
+    """Drop this process's kept loop (the next point builds a new one)."""
+    _WORKER_LOOP.clear()
+
+
+def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> dict[str, Any]:
+    """Run one point of a sweep (on a worker) and return its row as plain data.
+
+    Parameters
+    ----------
+    task : mapping
+        ``run``, ``point``, ``values``, ``scenario`` (the scenario table),
+        ``source``, ``fmu_sha256``, ``fmu_name``.
+    fmu_data : bytes
+        The plant FMU.
+    keep : bool
+        Also return the recorded table and the run's metadata (``--keep-runs``).
+
+    Returns
+    -------
+    dict
+        The row of ``sweep.csv`` (and ``_result``/``_meta`` when ``keep``).
+
+    Raises
+    ------
+    OSError, MemoryError
+        Environmental errors of this worker, raised so that Dask retries the
+        run (on any worker); every other error of the run is returned as a
+        failed row.
+    ValueError
+        The FMU bytes do not match their hash (a corrupted transfer; retried too).
+    """
+    from cosim.metrics import summarize
+    from cosim.run import metric_spec, run_assembly
+
+    row: dict[str, Any] = {"run": task["run"], "point": task["point"], **task["values"],
+                           "worker": f"{socket.gethostname()}:{os.getpid()}", "error": ""}
+    row.update(dict.fromkeys(METRICS))
+    path = local_fmu(fmu_data, task["fmu_sha256"], task["fmu_name"])
+    data = copy.deepcopy(dict(task["scenario"]))
+    data["plant"]["fmu"] = str(path)
+    scn = Scenario(data, task["source"])
+    try:
+        asm = worker_loop(scn, path)
+        result = run_assembly(asm, scn, f"run {task['run']}", show_progress=False)
+    except (OSError, MemoryError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - a failing point is a result of the sweep, not a crash of it
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+        return row
+    if len(result.data) > 1:
+        row.update(summarize(result.names, result.data, metric_spec(asm.meta, scn)))
+    simulated = float(result.data[-1, 0] - result.data[0, 0]) if len(result.data) > 1 else 0.0
+    row.update(simulated_time_s=simulated, wall_time_s=result.wall_time_s,
+               real_time_factor=simulated / result.wall_time_s if result.wall_time_s > 0 else None)
+    if result.completed:
+        row["status"] = "ok"
+    else:
+        row.update(status="diverged" if result.steps >= 1 else "failed", error=result.message)
+    row = {k: table_cell(v) for k, v in row.items()}
+    if keep:
+        row["_result"] = result
+        row["_meta"] = asm.meta
+    return row
+
+
+def import_toolchain() -> None:
+    """Run on every worker when the sweep connects: import what a run needs."""
+    import fmpy  # noqa: F401
+
+    import controllers.dsmc  # noqa: F401
+    import controllers.force_distribution  # noqa: F401
+    import controllers.trajectory  # noqa: F401
+    import cosim.metrics  # noqa: F401
+    import cosim.run  # noqa: F401
