@@ -254,20 +254,25 @@ class _Cluster:
                 self.cluster.close()
 
 
+#: One BLAS/OpenMP thread per worker process (a worker runs one task at a time): Dask's own defaults.
+_THREAD_CAPS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
 def worker_environment() -> dict[str, str]:
     """Environment variables of the local cluster's worker processes, set before they start.
 
     Dask's ``distributed.nanny.pre-spawn-environ`` (one BLAS/OpenMP thread per
-    worker) without its ``MALLOC_TRIM_THRESHOLD_ = 64 KiB``: glibc then hands every
-    freed block above 64 KiB back to the system, and each step's and each metric's
-    temporaries fault their pages in again: a point cost 0.9-1.2 s of CPU in a worker
-    instead of 0.55-0.8 s (measured).
+    worker, and what the user's Dask configuration adds or overrides) without its
+    ``MALLOC_TRIM_THRESHOLD_ = 64 KiB``: glibc then hands every freed block above
+    64 KiB back to the system, and each step's and each metric's temporaries fault
+    their pages in again: a point cost 0.9-1.2 s of CPU in a worker instead of
+    0.55-0.8 s (measured). Read without importing ``distributed`` (0.3 s), so that
+    the sweep command starts the workers' fork server at once.
     """
     import dask
-    import distributed  # noqa: F401 - registers Dask's distributed configuration
 
-    return {k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
-            if k != "MALLOC_TRIM_THRESHOLD_"}
+    configured = dask.config.get("distributed.nanny.pre-spawn-environ", default=None) or {}
+    return {k: str(v) for k, v in {**_THREAD_CAPS, **configured}.items() if k != "MALLOC_TRIM_THRESHOLD_"}
 
 
 def _warm_up(point: Point, plant: Plant) -> None:

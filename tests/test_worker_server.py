@@ -84,3 +84,24 @@ def test_source_stamp_follows_the_sources(tmp_path):
     second = worker_server.source_stamp(tmp_path)
     (tmp_path / "controllers" / "b.py").write_text("")
     assert worker_server.source_stamp(tmp_path) != second
+
+
+def test_worker_environment_caps_threads_without_importing_distributed_and_keeps_the_users_settings():
+    """Read before the server starts, so it must not pay for importing distributed; Dask's defaults and the
+    user's Dask configuration give the same result as with distributed imported, minus the malloc trim."""
+    import subprocess
+
+    code = ("import sys, dask\n"
+            "from cosim.sweep import worker_environment\n"
+            "before = worker_environment(); assert 'distributed' not in sys.modules, 'distributed imported'\n"
+            "import distributed\n"
+            "assert worker_environment() == before, (worker_environment(), before)\n"
+            "with dask.config.set({'distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS': 3,\n"
+            "                      'distributed.nanny.pre-spawn-environ.MY_VAR': 'x'}):\n"
+            "    env = worker_environment()\n"
+            "print(sorted(before.items()), sorted(env.items()))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    before, env = proc.stdout.strip().split("] [")
+    assert before == "[('MKL_NUM_THREADS', '1'), ('OMP_NUM_THREADS', '1'), ('OPENBLAS_NUM_THREADS', '1')"
+    assert env == "('MKL_NUM_THREADS', '1'), ('MY_VAR', 'x'), ('OMP_NUM_THREADS', '3'), ('OPENBLAS_NUM_THREADS', '1')]"
