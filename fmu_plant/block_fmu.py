@@ -6,8 +6,9 @@
 parameters), renders ONE variable table into ``modelDescription.xml`` and the
 C table ``model_data.c/h`` (value references are positions in the table, so
 the two cannot drift), generates the functions to C with CasADi and compiles
-them with the generic discrete-time core (``c/discrete/core.c``) and the same
-generic FMI wrappers as the plant (``c/fmi2_wrapper.c``, ``c/fmi3_wrapper.c``).
+them with the generic discrete-time core (``c/discrete/core.c``, with the C it
+shares with the plant core: ``c/core_common.c``) and the same generic FMI
+wrappers as the plant (``c/fmi2_wrapper.c``, ``c/fmi3_wrapper.c``).
 The FMU goes to the build cache, keyed by its content.
 
 Semantics: at a communication point ``t`` the outputs are ``y(t, x, u, p)``
@@ -32,6 +33,8 @@ import numpy as np
 from fmu_plant.block_models import BLOCK_KINDS, BlockModel, BlockModelError, block_model
 from fmu_plant.build import (
     _UNITS,
+    CORE_COMMON_HEADER,
+    CORE_COMMON_SOURCE,
     GENERATOR,
     STRICT_FLAGS,
     _zip_fmu,
@@ -59,7 +62,7 @@ __all__ = ["BLOCK_KINDS", "BlockFmuError", "block_variable_table", "build_block_
 BLOCK_UNITS = {**_UNITS, "1/rad": {"rad": -1}, "s/rad": {"s": 1, "rad": -1},
                "1/(N.m)": {"kg": -1, "m": -2, "s": 2}, "N.s": {"kg": 1, "m": 1, "s": -1}}
 WRAPPER_SOURCES = {"2": "fmi2_wrapper.c", "3": "fmi3_wrapper.c"}
-SOURCES = ["core.c", "model_functions.c", "model_data.c"]
+SOURCES = ["core.c", CORE_COMMON_SOURCE, "model_functions.c", "model_data.c"]
 TIME_NAME = "time"
 # C variability codes (core.h): discrete outputs and states behave as calculated ones.
 _VARIABILITY = {**VARIABILITY_CODES, "discrete": VARIABILITY_CODES["continuous"]}
@@ -325,6 +328,7 @@ def build_block_fmu(kind: str, scenario: object, fmi_version: int = 2, force: bo
         sizes = generate_block_functions(model, tmp)
         generated = (tmp / "model_functions.c").read_text()
         sources_c = {"core.c": _c_source("discrete", "core.c"), "core.h": _c_source("discrete", "core.h"),
+                     **{name: _c_source(name) for name in (CORE_COMMON_SOURCE, CORE_COMMON_HEADER)},
                      WRAPPER_SOURCES[version]: _c_source(WRAPPER_SOURCES[version])}
         renderer = [resources.files("fmu_plant").joinpath(n).read_text()
                     for n in ("block_fmu.py", "block_models.py", "variables.py", "fmi3.py")]

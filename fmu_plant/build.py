@@ -55,9 +55,13 @@ MODEL_IDENTIFIER = "TentaclePlant"
 GENERATOR = "tentacle-cosim 0.1.0"
 INIT_TOLERANCE_M = 1e-9
 FMI_VERSIONS = ("2", "3")
-WRAPPER_SOURCES = {"2": ["core.c", "fmi2_wrapper.c"], "3": ["core.c", "fmi3_wrapper.c"]}
+# The C the plant core and the block core share (c/core_common.c/.h), compiled and shipped with either.
+CORE_COMMON_SOURCE = "core_common.c"
+CORE_COMMON_HEADER = "core_common.h"
+WRAPPER_SOURCES = {"2": ["core.c", CORE_COMMON_SOURCE, "fmi2_wrapper.c"],
+                   "3": ["core.c", CORE_COMMON_SOURCE, "fmi3_wrapper.c"]}
 GENERATED_SOURCES = ["model_functions.c", "model_data.c"]
-HEADERS = ["core.h"]
+HEADERS = ["core.h", CORE_COMMON_HEADER]  # of the plant and of the block FMUs (_zip_fmu)
 # Our own C (the wrapper, the core and the rendered model data) must compile
 # without a warning; the CasADi-generated model_functions.c keeps its own flags.
 STRICT_FLAGS = ("-Wall", "-Wextra", "-Werror")

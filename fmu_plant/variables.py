@@ -12,7 +12,7 @@ import numpy as np
 
 from fmu_plant.model import PlantModel
 
-# Kinds of variable, mirrored by the C enum in core.h.
+# Kinds of variable, mirrored by the C enum in c/core_common.h.
 STATE, DERIVATIVE, INPUT, OUTPUT, PARAMETER = "state", "derivative", "input", "output", "parameter"
 KIND_CODES = {STATE: 0, DERIVATIVE: 1, INPUT: 2, OUTPUT: 3, PARAMETER: 4}
 VARIABILITY_CODES = {"continuous": 0, "tunable": 1, "fixed": 2}

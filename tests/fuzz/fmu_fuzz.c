@@ -1,7 +1,7 @@
 /* Seeded random call-sequence fuzzer for the plant FMU (issue 12).
  *
  * Compiled together with the FMU's own sources (sources/ of the FMU: the
- * generated model, core.c and the FMI 2 or FMI 3 wrapper) and, in CI, with
+ * generated model, core.c, core_common.c and the FMI 2 or FMI 3 wrapper) and, in CI, with
  * -fsanitize=address,undefined,float-cast-overflow -fno-sanitize-recover=all.
  * -DFUZZ_FMI=2 or 3 selects the API.
  *

@@ -5,7 +5,7 @@ Used by tests/test_fmu_fuzz.py; also a command line for longer runs and the cove
     python tests/fuzz/sanitize.py --fmi 2 --arm-model lightweight --sequences 100000
     python tests/fuzz/sanitize.py --fmi 3 --arm-model distributed --coverage   # gcov line coverage
 
-The FMU's sources (the generated model, core.c and the FMI wrapper, as shipped in ``sources/``)
+The FMU's sources (the generated model, core.c, core_common.c and the FMI wrapper, as shipped in ``sources/``)
 are compiled together with the fuzzer, with ``SANITIZE_FLAGS`` (or ``COVERAGE_FLAGS``).
 """
 
@@ -77,7 +77,7 @@ def build_fuzzer(fmu: Path, fmi: str, work: Path, flags: tuple[str, ...] = SANIT
     objects = []
     # The CasADi-generated model keeps its own warnings; our C (wrapper, core, data, fuzzer) must have none.
     for name, strict in (("model_functions.c", False), ("model_data.c", True), ("core.c", True),
-                         (f"fmi{fmi}_wrapper.c", True)):
+                         ("core_common.c", True), (f"fmi{fmi}_wrapper.c", True)):
         obj = work / (name[:-2] + ".o")
         if name == "model_functions.c":  # the same for both FMI versions of a model: compiled once
             key = hashlib.sha256((src / name).read_bytes() + repr(flags).encode()).hexdigest()[:16]
@@ -134,9 +134,9 @@ def sanitized_pytest_env(work: Path, cache: Path) -> dict[str, str]:
 
 
 def gcov_line_coverage(work: Path, fmi: str) -> dict[str, str]:
-    """``gcov`` line coverage of core.c and the wrapper after a run of a ``COVERAGE_FLAGS`` build."""
+    """``gcov`` line coverage of the cores and the wrapper after a run of a ``COVERAGE_FLAGS`` build."""
     result = {}
-    for name in ("core.c", f"fmi{fmi}_wrapper.c"):
+    for name in ("core.c", "core_common.c", f"fmi{fmi}_wrapper.c"):
         proc = subprocess.run(["gcov", "-n", "-o", str(work), str(work / "sources" / name)], capture_output=True,
                               text=True, cwd=work)
         m = re.search(rf"File '[^']*{re.escape(name)}'\nLines executed:([\d.]+%) of (\d+)", proc.stdout)
