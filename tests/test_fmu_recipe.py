@@ -71,8 +71,9 @@ def test_the_recipe_changes_with_every_input(tmp_path):
     shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
     assert package_files(copy) == package_files(package)
     names = package_files(copy)[::2]
-    assert {"model.py", "variables.py", "build.py", "c/core.c", "c/fmi2_wrapper.c"} <= set(names)
-    for name in ("model.py", "c/core.c", "paper.py"):
+    assert {"model.py", "variables.py", "build.py", "c/core.c", "c/core_common.c", "c/core_common.h",
+            "c/discrete/core.c", "c/fmi2_wrapper.c"} <= set(names)
+    for name in ("model.py", "c/core.c", "c/core_common.c", "paper.py"):
         path = copy / name
         original = path.read_bytes()
         path.write_bytes(original.replace(b"0", b"1", 1))
