@@ -17,8 +17,10 @@ and the issue's 1e-12 (relative to max(1, |y|)) bounds any difference.
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
+import zipfile
 
 import numpy as np
 import pytest
@@ -247,6 +249,51 @@ def test_cli_build_block_fmu(tmp_path, block_fmus):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith(str(out))
     assert out.read_bytes() == build_block_fmu("trajectory", load("paper-estimated"), 3).read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy's build_platform_binary needs cmake")
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_fmu_rebuilds_from_its_sources(block_fmus, tmp_path, fmi):
+    """``fmpy compile`` (CMake, from SourceFiles or sources/buildDescription.xml) rebuilds the binary from the
+    shipped sources alone: the discrete core, the C it shares with the plant core, the wrapper, the model."""
+    from fmpy import extract, simulate_fmu
+    from fmpy.build import build_platform_binary
+
+    path = block_fmus("trajectory", fmi=fmi)
+    unzip = tmp_path / "unzipped"
+    extract(str(path), unzipdir=str(unzip))
+    assert {"core.c", "core.h", "core_common.c", "core_common.h"} <= {p.name for p in (unzip / "sources").iterdir()}
+    shutil.rmtree(unzip / "binaries")
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzip, build_dir=tmp_path / "build")
+    rebuilt = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as z:
+        for f in unzip.rglob("*"):
+            z.write(f, f.relative_to(unzip).as_posix())
+    a, b = simulate_fmu(str(path), stop_time=0.5), simulate_fmu(str(rebuilt), stop_time=0.5)
+    assert len(a) == len(b) == 501
+    for name in a.dtype.names:
+        # Other compiler flags (CMake Release) may reorder floating-point operations.
+        np.testing.assert_allclose(b[name], a[name], rtol=0, atol=1e-10, err_msg=name)
+
+
+@pytest.mark.slow
+def test_the_shared_core_is_part_of_the_cache_key(block_fmus, monkeypatch):
+    """A change of c/core_common.c gives a new block FMU, which ships the changed file."""
+    from fmu_plant import block_fmu
+
+    cached = block_fmus("trajectory")
+    original = block_fmu._c_source
+
+    def changed(*parts: str) -> str:
+        return original(*parts) + ("/* changed */\n" if parts == ("core_common.c",) else "")
+
+    monkeypatch.setattr(block_fmu, "_c_source", changed)
+    path = build_block_fmu("trajectory", load("paper-estimated"), 2)
+    assert path != cached
+    with zipfile.ZipFile(path) as z:
+        assert z.read("sources/core_common.c").decode().endswith("/* changed */\n")
 
 
 def test_cli_bad_block_and_absent_block():
