@@ -1,11 +1,16 @@
-"""Helpers shared by the plant tests: reference integration and FMU runs."""
+"""Helpers shared by the plant tests: reference integration and FMU runs (and the FMU rebuild the block
+tests use too)."""
 
 from __future__ import annotations
 
+import shutil
+import zipfile
 from collections.abc import Callable
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from fmpy import extract
 
 from cosim.fmu_block import FmuBlock
 from fmu_plant.model import PlantModel
@@ -16,6 +21,25 @@ def close_all(*instances) -> None:
     for instance in instances:
         instance.terminate()
         instance.freeInstance()
+
+
+def rebuilt_from_sources(fmu: Path, work: Path) -> Path:
+    """``fmu`` with its binary rebuilt by ``fmpy compile`` (CMake) from its ``sources/`` alone, as ``work/rebuilt.fmu``.
+
+    The build follows the FMU's own source list (FMI 2 ``SourceFiles``, FMI 3 ``sources/buildDescription.xml``).
+    """
+    from fmpy.build import build_platform_binary
+
+    unzip = work / "unzipped"
+    extract(str(fmu), unzipdir=str(unzip))
+    shutil.rmtree(unzip / "binaries")
+    (work / "build").mkdir()
+    build_platform_binary(unzip, build_dir=work / "build")
+    rebuilt = work / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as z:
+        for f in unzip.rglob("*"):
+            z.write(f, f.relative_to(unzip).as_posix())
+    return rebuilt
 
 
 def smooth_torque(n_q: int, amplitude: float = 0.05) -> Callable[[float], np.ndarray]:

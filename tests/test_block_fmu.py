@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from block_fmu_util import BlockFmu, record_closed_loop, run_sequence
 from fmpy.fmi1 import FMICallException
+from plant_util import rebuilt_from_sources
 
 from cosim.scenario import load
 from fmu_plant.block_fmu import BlockFmuError, build_block_fmu
@@ -257,20 +258,12 @@ def test_cli_build_block_fmu(tmp_path, block_fmus):
 def test_fmu_rebuilds_from_its_sources(block_fmus, tmp_path, fmi):
     """``fmpy compile`` (CMake, from SourceFiles or sources/buildDescription.xml) rebuilds the binary from the
     shipped sources alone: the discrete core, the C it shares with the plant core, the wrapper, the model."""
-    from fmpy import extract, simulate_fmu
-    from fmpy.build import build_platform_binary
+    from fmpy import simulate_fmu
 
     path = block_fmus("trajectory", fmi=fmi)
-    unzip = tmp_path / "unzipped"
-    extract(str(path), unzipdir=str(unzip))
-    assert {"core.c", "core.h", "core_common.c", "core_common.h"} <= {p.name for p in (unzip / "sources").iterdir()}
-    shutil.rmtree(unzip / "binaries")
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unzip, build_dir=tmp_path / "build")
-    rebuilt = tmp_path / "rebuilt.fmu"
-    with zipfile.ZipFile(rebuilt, "w") as z:
-        for f in unzip.rglob("*"):
-            z.write(f, f.relative_to(unzip).as_posix())
+    rebuilt = rebuilt_from_sources(path, tmp_path)
+    sources = {p.name for p in (tmp_path / "unzipped" / "sources").iterdir()}
+    assert {"core.c", "core.h", "core_common.c", "core_common.h"} <= sources
     a, b = simulate_fmu(str(path), stop_time=0.5), simulate_fmu(str(rebuilt), stop_time=0.5)
     assert len(a) == len(b) == 501
     for name in a.dtype.names:

@@ -15,7 +15,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3Boolean, fmi3Float64, fmi3ValueReference
 from fmpy.validation import validate_fmu
-from plant_util import close_all, smooth_torque
+from plant_util import close_all, rebuilt_from_sources, smooth_torque
 
 from fmu_plant.fmi3 import render_build_description, render_model_description_fmi3, time_value_reference
 from fmu_plant.model import ModelSpec, PlantModel
@@ -158,19 +158,9 @@ def test_renderers_without_build():
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy's build_platform_binary needs cmake")
 def test_fmu_rebuilds_from_its_sources(plant_fmu, tmp_path):
     """``fmpy compile`` (CMake, driven by sources/buildDescription.xml) rebuilds the binary."""
-    from fmpy.build import build_platform_binary
-
     path = plant_fmu("lightweight", "3")
-    unzip = tmp_path / "unzipped"
-    extract(str(path), unzipdir=str(unzip))
-    shutil.rmtree(unzip / "binaries")
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unzip, build_dir=tmp_path / "build")
-    assert (unzip / "binaries" / "x86_64-linux" / "TentaclePlant.so").exists()
-    rebuilt = tmp_path / "rebuilt.fmu"
-    with zipfile.ZipFile(rebuilt, "w") as z:
-        for f in unzip.rglob("*"):
-            z.write(f, f.relative_to(unzip).as_posix())
+    rebuilt = rebuilt_from_sources(path, tmp_path)
+    assert (tmp_path / "unzipped" / "binaries" / "x86_64-linux" / "TentaclePlant.so").exists()
     assert validate_fmu(str(rebuilt)) == []
     md, _ = _md(path)
     names = ["arm1.q[2]", "arm2.dq[5]", "object.phi", "arm1.F.z"]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ctypes
 import shutil
-import zipfile
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.validation import validate_fmu
-from plant_util import close_all, cvodes_reference, parameter_vector, run_fmu, smooth_torque
+from plant_util import close_all, cvodes_reference, parameter_vector, rebuilt_from_sources, run_fmu, smooth_torque
 
 from fmu_plant.build import build_fmu
 from fmu_plant.model import ModelSpec
@@ -154,18 +153,8 @@ def test_build_cache_reuses_identical_build():
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake")
 def test_fmu_holds_sources_that_rebuild_it(plant_fmu, plant_model, tmp_path):
     """``fmpy compile`` (CMake) rebuilds the binary from the FMU's sources alone."""
-    from fmpy.build import build_platform_binary
-
-    unzip = tmp_path / "unzipped"
-    extract(str(plant_fmu("lightweight")), unzipdir=str(unzip))
-    assert (unzip / "sources" / "model_functions.c").exists()
-    shutil.rmtree(unzip / "binaries")
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unzip, build_dir=tmp_path / "build")
-    rebuilt = tmp_path / "rebuilt.fmu"
-    with zipfile.ZipFile(rebuilt, "w") as z:
-        for f in unzip.rglob("*"):
-            z.write(f, f.relative_to(unzip).as_posix())
+    rebuilt = rebuilt_from_sources(plant_fmu("lightweight"), tmp_path)
+    assert (tmp_path / "unzipped" / "sources" / "model_functions.c").exists()
     model = plant_model("lightweight")
     torque = smooth_torque(model.spec.n_q)
     a = run_fmu(plant_fmu("lightweight"), model, torque, 0.01, 50)
