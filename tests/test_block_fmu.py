@@ -17,13 +17,16 @@ and the issue's 1e-12 (relative to max(1, |y|)) bounds any difference.
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
+import zipfile
 
 import numpy as np
 import pytest
 from block_fmu_util import BlockFmu, record_closed_loop, run_sequence
 from fmpy.fmi1 import FMICallException
+from plant_util import rebuilt_from_sources
 
 from cosim.scenario import load
 from fmu_plant.block_fmu import BlockFmuError, build_block_fmu
@@ -247,6 +250,43 @@ def test_cli_build_block_fmu(tmp_path, block_fmus):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith(str(out))
     assert out.read_bytes() == build_block_fmu("trajectory", load("paper-estimated"), 3).read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy's build_platform_binary needs cmake")
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_fmu_rebuilds_from_its_sources(block_fmus, tmp_path, fmi):
+    """``fmpy compile`` (CMake, from SourceFiles or sources/buildDescription.xml) rebuilds the binary from the
+    shipped sources alone: the discrete core, the C it shares with the plant core, the wrapper, the model."""
+    from fmpy import simulate_fmu
+
+    path = block_fmus("trajectory", fmi=fmi)
+    rebuilt = rebuilt_from_sources(path, tmp_path)
+    sources = {p.name for p in (tmp_path / "unzipped" / "sources").iterdir()}
+    assert {"core.c", "core.h", "core_common.c", "core_common.h"} <= sources
+    a, b = simulate_fmu(str(path), stop_time=0.5), simulate_fmu(str(rebuilt), stop_time=0.5)
+    assert len(a) == len(b) == 501
+    for name in a.dtype.names:
+        # Other compiler flags (CMake Release) may reorder floating-point operations.
+        np.testing.assert_allclose(b[name], a[name], rtol=0, atol=1e-10, err_msg=name)
+
+
+@pytest.mark.slow
+def test_the_shared_core_is_part_of_the_cache_key(block_fmus, monkeypatch):
+    """A change of c/core_common.c gives a new block FMU, which ships the changed file."""
+    from fmu_plant import block_fmu
+
+    cached = block_fmus("trajectory")
+    original = block_fmu._c_source
+
+    def changed(*parts: str) -> str:
+        return original(*parts) + ("/* changed */\n" if parts == ("core_common.c",) else "")
+
+    monkeypatch.setattr(block_fmu, "_c_source", changed)
+    path = build_block_fmu("trajectory", load("paper-estimated"), 2)
+    assert path != cached
+    with zipfile.ZipFile(path) as z:
+        assert z.read("sources/core_common.c").decode().endswith("/* changed */\n")
 
 
 def test_cli_bad_block_and_absent_block():
