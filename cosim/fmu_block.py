@@ -166,7 +166,14 @@ class FmuBlock:
         raise FmuError(f"{self.name}: {function} returned {label}" + (f":\n  {log}" if log else ""))
 
     def initialize(self, start_time: float = 0.0) -> None:
-        """Instantiate, set the parameters, and initialize at ``start_time``."""
+        """Instantiate, set the parameters, and initialize at ``start_time``.
+
+        A live instance (an earlier ``initialize`` without :meth:`close`) is closed
+        first: its library is unloaded before the FMU is unpacked again, since
+        writing over a loaded shared library crashes the process.
+        """
+        if self._fmu is not None:
+            self.close()
         extract(str(self.path), unzipdir=self._unzip)
         try:
             if self.fmi_version == "2":

@@ -430,3 +430,29 @@ def test_distributed_linear_solvers_agree(monkeypatch):
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(a).max())
     np.testing.assert_allclose(np.array(unrolled.outputs(x, u, p)), np.array(ldl.outputs(x, u, p)), atol=1e-10)
     assert unrolled.jacobian_sparsity == ldl.jacobian_sparsity
+
+
+@pytest.mark.parametrize("fmi", ["2", "3"])
+def test_initialize_again_without_close_restarts_the_instance(plant_fmu, fmi):
+    """A second initialize() of an FmuBlock starts over, as a fresh one would (it used to unpack the FMU over
+    its loaded library and crash the process, so the check runs in a child process)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from cosim.fmu_block import FmuBlock\n"
+            "def run(b):\n"
+            "    b.initialize(0.0)\n"
+            "    u = np.full(len(b.inputs), 0.02)\n"
+            "    for i in range(20):\n"
+            "        b.set_inputs(u); b.do_step(i * 1e-3, 1e-3)\n"
+            "    return b.get_outputs().copy()\n"
+            "with FmuBlock(sys.argv[1]) as b:\n"
+            "    first = run(b)\n"
+            "    again = run(b)\n"
+            "with FmuBlock(sys.argv[1]) as fresh:\n"
+            "    assert np.array_equal(again, run(fresh)) and np.array_equal(first, again)\n"
+            "print('same')\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(plant_fmu(fmi=fmi))], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 0 and proc.stdout.strip() == "same", (proc.returncode, proc.stderr[-2000:])
