@@ -4,9 +4,10 @@ A spawned worker process starts a new interpreter and imports Dask, NumPy,
 CasADi, fmpy and the toolchain itself: about 1 s of CPU per worker, paid by
 every worker of every sweep. With the ``forkserver`` start method of
 :mod:`multiprocessing`, one server process imports them once (see
-:data:`PRELOAD`) and every worker is a fork of it, ready in a few
-milliseconds. The server is a fresh interpreter, not a fork of the client: no
-thread or lock of the client (Dask's event loop, the progress bar) is inherited.
+:data:`PRELOAD`) and every worker is a fork of it: 0.15-0.2 s of CPU per
+worker with Dask's own start-up after the fork (measured). The server is a
+fresh interpreter, not a fork of the client: no thread or lock of the client
+(Dask's event loop, the progress bar) is inherited.
 
 :func:`start` starts the server if it is not running; the ``sweep`` command
 calls it first, so the server's imports overlap the planning of the sweep, and
