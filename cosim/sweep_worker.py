@@ -100,13 +100,19 @@ def prime_worker(task: Mapping[str, Any], fmu_data: bytes) -> None:
 
     A point that cannot be assembled is left to its run, which records the error.
     """
+    scn, path = _local_scenario(task, fmu_data)
+    try:
+        worker_loop(scn, path)
+    except (ValueError, TypeError, RuntimeError):
+        release_worker_loop()
+
+
+def _local_scenario(task: Mapping[str, Any], fmu_data: bytes) -> tuple[Scenario, Path]:
+    """The scenario of ``task`` with ``plant.fmu`` at this machine's copy of the shipped FMU, and that copy."""
     path = local_fmu(fmu_data, task["fmu_sha256"], task["fmu_name"])
     data = copy.deepcopy(dict(task["scenario"]))
     data["plant"]["fmu"] = str(path)
-    try:
-        worker_loop(Scenario(data, task["source"]), path)
-    except (ValueError, TypeError, RuntimeError):
-        release_worker_loop()
+    return Scenario(data, task["source"]), path
 
 
 def release_worker_loop() -> None:
@@ -147,10 +153,7 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
     row: dict[str, Any] = {"run": task["run"], "point": task["point"], **task["values"],
                            "worker": f"{socket.gethostname()}:{os.getpid()}", "error": ""}
     row.update(dict.fromkeys(METRICS))
-    path = local_fmu(fmu_data, task["fmu_sha256"], task["fmu_name"])
-    data = copy.deepcopy(dict(task["scenario"]))
-    data["plant"]["fmu"] = str(path)
-    scn = Scenario(data, task["source"])
+    scn, path = _local_scenario(task, fmu_data)
     try:
         asm = worker_loop(scn, path)
         result = run_assembly(asm, scn, f"run {task['run']}", show_progress=False)
@@ -176,11 +179,10 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
 
 
 def import_toolchain() -> None:
-    """Run on every worker when the sweep connects: import what a run needs."""
-    import fmpy  # noqa: F401
+    """Run on every worker when the sweep connects: import what a run needs (the fork server's preload)."""
+    import importlib
 
-    import controllers.dsmc  # noqa: F401
-    import controllers.force_distribution  # noqa: F401
-    import controllers.trajectory  # noqa: F401
-    import cosim.metrics  # noqa: F401
-    import cosim.run  # noqa: F401
+    from cosim.worker_server import PRELOAD
+
+    for module in PRELOAD:
+        importlib.import_module(module)

@@ -27,7 +27,8 @@ import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-#: Modules the server imports before it forks any worker: what a sweep worker runs.
+#: Modules the server imports before it forks any worker: what a sweep worker runs (every worker, local or
+#: remote, imports them when the sweep connects: cosim.sweep_worker.import_toolchain).
 PRELOAD = ("distributed", "numpy", "casadi", "fmpy", "controllers.dsmc", "controllers.force_distribution",
            "controllers.trajectory", "cosim.metrics", "cosim.run", "cosim.sweep_worker")
 
