@@ -4,7 +4,7 @@ The suite never uses the user's build cache: :func:`pytest_configure` points
 ``TENTACLE_COSIM_CACHE`` (read by every build, and inherited by the CLI run in
 subprocesses) at a cache of its own in pytest's cache directory
 (``.pytest_cache/d/build-cache``), kept between sessions so that a second
-session does not rebuild.
+session does not rebuild; and ``MPLCONFIGDIR`` at a temporary directory.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ def pytest_configure(config: pytest.Config) -> None:
     cache = getattr(config, "cache", None)  # None with -p no:cacheprovider
     path = cache.mkdir("build-cache") if cache is not None else tempfile.mkdtemp(prefix="tentacle-test-cache-")
     os.environ["TENTACLE_COSIM_CACHE"] = str(path)
+    # Matplotlib's configuration and font cache (in this process, the figure workers and the CLI subprocesses)
+    # go to a temporary directory, not the user's ~/.config and ~/.cache.
+    os.environ.setdefault("MPLCONFIGDIR", tempfile.mkdtemp(prefix="tentacle-test-mpl-"))
 
 
 @pytest.fixture(scope="session")
