@@ -1,12 +1,18 @@
 """Real-time factor of the closed-loop paper scenario, and where the time goes.
 
 Runs the paper scenario (DSMC, 1 ms communication step, force distribution
-every step, the divergence check of ``tentacle-cosim run``) and the same with
-load estimation (``paper-estimated``), and measures the cost per
-communication step of each part in the same process: the plant (set inputs +
-doStep + get outputs), each Python block's step on the inputs it saw in the
-run, the divergence check, and the master's own bookkeeping (the rest: the
-run's time per step minus the parts). Every measurement is repeated; the
+every step, the divergence check of ``tentacle-cosim run``) as ``tentacle-cosim
+run`` does (the master's loop in C, :mod:`cosim.native_loop`), the same in the
+master's Python loop (``Master.loop = "python"``), and with load estimation
+(``paper-estimated``, whose estimator has no native step: the Python loop).
+Where the time goes, per communication step: in the native loop from the
+loop's own clocks (``Master.run(time_parts=True)``, a run of its own: plant
+get outputs, each block, recording and the check's C part, plant set inputs +
+doStep; the rest is the returns to Python between chunks); in the Python loop
+replayed in the same process: the plant (set inputs + doStep + get outputs),
+each Python block's step on the inputs it saw in the run, the divergence check,
+and the master's own bookkeeping (the rest: the run's time per step minus the
+parts). Every measurement is repeated; the
 repeats are interleaved (run, run with estimation, parts; again ...) so that
 all of them see the same load on a shared machine, and the medians are
 printed, as wall time and as this process's CPU time (which other processes
@@ -15,8 +21,9 @@ on the machine inflate less).
     python benchmarks/bench_closed_loop.py [--repeats N] [--stop SECONDS] [--profile]
 
 The script uses only interfaces that older versions of the toolchain have too
-(``assemble``, ``Master.run``, the blocks' ``step``), so pointing
-``PYTHONPATH`` at an older checkout measures that one in the same session.
+(``assemble``, ``Master.run``, the blocks' ``step``; the native rows only where
+``Master`` has ``loop``), so pointing ``PYTHONPATH`` at an older checkout
+measures that one in the same session.
 """
 
 from __future__ import annotations
@@ -56,10 +63,13 @@ def python_loop_ns() -> float:
     return (time.perf_counter() - started) / 2_000_000 * 1e9
 
 
-def _run(scn, fmu, stop: float):
+def _run(scn, fmu, stop: float, loop: str | None = None, time_parts: bool = False):
     asm = assemble(scn, fmu_path=fmu)
+    if loop is not None:
+        asm.master.loop = loop
     check = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))
-    wall, cpu, res = _timed(lambda: asm.master.run(stop, check=check))
+    extra = {"time_parts": True} if time_parts else {}
+    wall, cpu, res = _timed(lambda: asm.master.run(stop, check=check, **extra))
     if not res.completed:
         raise RuntimeError(f"the benchmark run did not complete: {res.message}")
     return wall, cpu, res, asm.master
@@ -119,23 +129,35 @@ def main() -> None:
         ap.error(f"--repeats: expected >= 1, got {args.repeats}")
 
     over = {"controller": {"compare_conventional": False}}
-    scenarios = {"paper": load("paper", over), "paper-estimated": load("paper-estimated", over)}
-    fmu = plant_fmu_path(scenarios["paper"])
-    stop = args.stop or float(scenarios["paper"].data["simulation"]["stop"])
-    max_drift = float(scenarios["paper"].data["metrics"]["max_drift"])
-    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in scenarios}
+    paper, estimated = load("paper", over), load("paper-estimated", over)
+    native = hasattr(assemble(paper).master, "loop")  # an older checkout has the Python loop only
+    # label: (scenario, Master.loop)
+    cases = {"paper": (paper, None), **({"paper, Python loop": (paper, "python")} if native else {}),
+             "paper-estimated": (estimated, None)}
+    fmu = plant_fmu_path(paper)
+    stop = args.stop or float(paper.data["simulation"]["stop"])
+    max_drift = float(paper.data["metrics"]["max_drift"])
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in cases}
+    loops: dict[str, str] = {}
     parts: dict[str, list[tuple[float, float]]] = {}
+    native_parts: dict[str, list[float]] = {}
     n_steps = 0
     loop_ns = []
     for _ in range(args.repeats):  # interleaved, so that every measurement sees the same machine load
         loop_ns.append(python_loop_ns())
-        for name, scn in scenarios.items():
-            wall, cpu, res, master = _run(scn, fmu, stop)
+        for name, (scn, loop) in cases.items():
+            wall, cpu, res, master = _run(scn, fmu, stop, loop)
             n_steps = res.steps
             runs[name].append((wall / n_steps, cpu / n_steps))
-            if name == "paper":
+            loops[name] = getattr(res, "loop", "python")
+            if name == "paper, Python loop" or (name == "paper" and not native):
                 for label, value in _parts(master, res, min(n_steps, 5000), max_drift).items():
                     parts.setdefault(label, []).append(value)
+        if native:
+            wall, _, res, _ = _run(paper, fmu, stop, None, time_parts=True)
+            for label, seconds in res.part_seconds.items():
+                native_parts.setdefault(label, []).append(seconds / res.steps)
+            native_parts.setdefault("total", []).append(wall / res.steps)
 
     def med(values: list[tuple[float, float]], i: int) -> float:
         return statistics.median(v[i] for v in values)
@@ -145,12 +167,27 @@ def main() -> None:
     print(f"  medians of {args.repeats} interleaved repeats; wall time, and this process's CPU time; a plain "
           f"Python loop takes {statistics.median(loop_ns):.0f} ns per iteration here now "
           f"({min(loop_ns):.0f}-{max(loop_ns):.0f})")
-    for name in scenarios:
+    for name in cases:
         wall, cpu = med(runs[name], 0), med(runs[name], 1)
-        print(f"  {name:16s} real-time factor {1e-3 / wall:6.1f}x ({wall * 1e6:5.1f} us per communication step), "
-              f"CPU: {1e-3 / cpu:6.1f}x ({cpu * 1e6:5.1f} us)")
-    per_step = (med(runs["paper"], 0), med(runs["paper"], 1))
-    print("  where the time goes in the paper scenario (us per communication step, wall / CPU):")
+        print(f"  {name:19s} real-time factor {1e-3 / wall:6.1f}x ({wall * 1e6:5.1f} us per communication step), "
+              f"CPU: {1e-3 / cpu:6.1f}x ({cpu * 1e6:5.1f} us); {loops[name]} loop")
+    if native:
+        speedup = [p[0] / n[0] for p, n in zip(runs["paper, Python loop"], runs["paper"], strict=True)]
+        print(f"  the native loop is {statistics.median(speedup):.2f}x faster than the Python loop "
+              f"(median of the repeats' ratios, {min(speedup):.2f}-{max(speedup):.2f})")
+        total = statistics.median(native_parts.pop("total"))
+        print(f"  where the time goes in the native loop (paper; its own clocks, a run of {total * 1e6:.1f} us "
+              "per step):")
+        rest = total
+        for label, values in native_parts.items():
+            value = statistics.median(values)
+            rest -= value
+            print(f"    {label:45s} {value * 1e6:6.2f} us  ({100 * value / total:4.1f} %)")
+        label = "returns to Python between chunks (the rest)"
+        print(f"    {label:45s} {rest * 1e6:6.2f} us  ({100 * rest / total:4.1f} %)")
+    python_case = "paper, Python loop" if native else "paper"
+    per_step = (med(runs[python_case], 0), med(runs[python_case], 1))
+    print(f"  where the time goes in the Python loop ({python_case}; us per communication step, wall / CPU):")
     rest = list(per_step)
     for label, values in parts.items():
         wall, cpu = med(values, 0), med(values, 1)
@@ -161,7 +198,7 @@ def main() -> None:
 
     if args.profile:
         prof = cProfile.Profile()
-        asm = assemble(scenarios["paper"], fmu_path=fmu)
+        asm = assemble(paper, fmu_path=fmu)
         prof.enable()
         asm.master.run(min(stop, 5.0))
         prof.disable()

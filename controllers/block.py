@@ -23,13 +23,56 @@ reads its inputs from: the master then gathers the inputs straight into it and
 passes it as ``u``, which saves the block one copy per step (the controllers'
 compiled C reads it directly). Blocks without one (``None``) get the master's
 own buffer.
+
+A block whose step is C may also offer ``native_step()``, a :class:`NativeStep`:
+the master then runs the whole communication loop in C (``cosim.native_loop``)
+when every block of the run offers one, calling the same C in the same order
+as the Python loop does (the same results, bit for bit). Blocks without one
+(``None``, the default) run in the Python loop.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NoReturn
 
 import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class NativeStep:
+    """A block's step as a C function, for the master's loop in C.
+
+    Attributes
+    ----------
+    function : int
+        Address of ``int step(void *state, double t)``: reads :attr:`inputs`,
+        writes :attr:`outputs`, advances the block's state like ``step(t, u)``;
+        returns 0, or a code that :attr:`explain` turns into the error
+        ``step(t, u)`` would have raised.
+    state : int
+        Address of what ``function`` takes as ``state`` (kept alive by :attr:`keep`).
+    inputs : numpy.ndarray
+        The float64 buffer of ``len(block.inputs)`` it reads (the block's ``input_buffer``).
+    outputs : numpy.ndarray
+        The float64 buffer of ``len(block.outputs)`` it writes.
+    explain : callable
+        ``explain(t, code)`` raises the block's error for a non-zero code.
+    sync : callable, optional
+        Brings the block's Python-side state up to date after native steps (the master
+        calls it whenever the loop returns to Python).
+    keep : tuple
+        Objects that must outlive the loop (ctypes structures, libraries).
+    """
+
+    function: int
+    state: int
+    inputs: np.ndarray
+    outputs: np.ndarray
+    explain: Callable[[float, int], NoReturn]
+    sync: Callable[[], None] | None = None
+    keep: tuple[Any, ...] = ()
 
 
 class SignalError(ValueError):
@@ -69,6 +112,13 @@ class Block:
 
     def reset(self) -> None:
         """Return to the initial state (memoryless blocks do nothing)."""
+
+    def native_step(self) -> NativeStep | None:
+        """This block's step in C for the master's native loop, or ``None`` (the default: the Python loop).
+
+        Called by the master at the start of a run, after :meth:`reset`.
+        """
+        return None
 
     def initial_outputs(self) -> np.ndarray:
         """Outputs before the first :meth:`step`: what a delayed (Jacobi) connection carries at the start.

@@ -20,6 +20,7 @@ import functools
 import logging
 import tempfile
 from pathlib import Path
+from typing import NoReturn
 
 import casadi as ca
 import numpy as np
@@ -34,23 +35,27 @@ _CALL_SHIM = """
 typedef struct { const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w; } NAME_context;
 
 CASADI_SYMBOL_EXPORT int NAME_call(const NAME_context* c) { return NAME(c->arg, c->res, c->iw, c->w, 0); }
+
+/* The native step of a block that is this call alone (see controllers.block.NativeStep). */
+CASADI_SYMBOL_EXPORT int NAME_step(const NAME_context* c, double t) { (void)t; return NAME_call(c); }
 """
 
 
 _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "long long int"}
 
 
-def function_key(function: ca.Function) -> str:
+def function_key(function: ca.Function, native_code: str = "") -> str:
     """The cache key of ``function``'s library: everything its generated C and library are made from.
 
     CasADi's serialization of the Function (its complete expression graph,
     constants bit for bit, names and sparsity: the Function can be rebuilt from
     it), the CasADi version (the code generator), the code generator's options,
-    the call shim and the compiler flags. A hash of these instead of the
-    generated C itself: a cache hit needs no code generation (3x cheaper).
+    the call shim, the block's native code and the compiler flags. A hash of
+    these instead of the generated C itself: a cache hit needs no code
+    generation (3x cheaper).
     """
     return content_key([function.serialize(), ca.__version__, repr(sorted(_CODEGEN_OPTIONS.items())), _CALL_SHIM,
-                        *compile_flags(), "compiled-function-v3"])
+                        native_code, *compile_flags(), "compiled-function-v4"])
 
 
 class _Context(ctypes.Structure):
@@ -69,21 +74,25 @@ class CompiledFunction:
     function : casadi.Function
         The function to generate. Inputs and outputs are treated as dense
         column-major arrays of their declared shapes.
+    native_code : str, optional
+        C appended to the generated file, ``NAME`` standing for the function's
+        name: a block's native step around the call (``NAME_call(const
+        NAME_context*)``), found with :meth:`symbol`.
     """
 
-    def __init__(self, function: ca.Function) -> None:
+    def __init__(self, function: ca.Function, native_code: str = "") -> None:
         if not isinstance(function, ca.Function):
             raise TypeError(f"expected a casadi.Function, got {type(function).__name__}")
         self.function = function
         self.name = function.name()
-        lib_path = cache_root() / "functions" / f"{self.name}-{function_key(function)}.so"
+        lib_path = cache_root() / "functions" / f"{self.name}-{function_key(function, native_code)}.so"
         if not entry_valid(lib_path):  # absent, or corrupt (reported and removed): build it
             with tempfile.TemporaryDirectory() as tmp:
                 cg = ca.CodeGenerator(f"{self.name}.c", _CODEGEN_OPTIONS)
                 cg.add(function)
                 source = Path(tmp) / f"{self.name}.c"
                 cg.generate(str(Path(tmp)) + "/")
-                source.write_text(source.read_text() + _CALL_SHIM.replace("NAME", self.name))
+                source.write_text(source.read_text() + (_CALL_SHIM + native_code).replace("NAME", self.name))
                 _log.info("%s: generated C with CasADi", self.name)
                 compile_shared([source], lib_path)
         self._lib = ctypes.CDLL(str(lib_path))
@@ -120,6 +129,15 @@ class CompiledFunction:
         raw.restype = ctypes.c_int
         self._invoke = functools.partial(raw, ctypes.byref(self._context))
 
+    def symbol(self, suffix: str) -> int:
+        """Address of the library's function ``NAME_<suffix>`` (``step``: the call as a native step)."""
+        return ctypes.cast(self._lib[f"{self.name}_{suffix}"], ctypes.c_void_p).value
+
+    @property
+    def context_address(self) -> int:
+        """Address of the ``NAME_context`` that ``NAME_call`` and ``NAME_step`` take (alive with this object)."""
+        return ctypes.addressof(self._context)
+
     @property
     def input_buffers(self) -> list[np.ndarray]:
         """The preallocated input arrays; fill them and call :meth:`call` for no copies."""
@@ -133,7 +151,11 @@ class CompiledFunction:
         """Evaluate on the current contents of :attr:`input_buffers`."""
         status = self._invoke()
         if status != 0:
-            raise RuntimeError(f"{self.name}: generated code returned status {status}")
+            self.raise_status(status)
+
+    def raise_status(self, status: int) -> NoReturn:
+        """Raise the error of a call that returned ``status`` (non-zero)."""
+        raise RuntimeError(f"{self.name}: generated code returned status {status}")
 
     def __call__(self, *args: object) -> tuple[np.ndarray, ...]:
         if len(args) != len(self._inputs):
@@ -149,6 +171,6 @@ class CompiledFunction:
         return tuple(self._outputs)
 
 
-def compile_function(function: ca.Function) -> CompiledFunction:
+def compile_function(function: ca.Function, native_code: str = "") -> CompiledFunction:
     """Generate, compile (cached) and load ``function``; see :class:`CompiledFunction`."""
-    return CompiledFunction(function)
+    return CompiledFunction(function, native_code)

@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from controllers import fuzzy
-from controllers.block import Block, SignalError, arm_signals
+from controllers.block import Block, NativeStep, SignalError, arm_signals
 from controllers.compiled import CompiledFunction, compile_function
 from controllers.conditions import condition20, condition23
 
@@ -563,6 +563,14 @@ class _ArmLawController(Block):
             self._u_buf[:] = u
         self._call()
         return self._y_buf
+
+    def native_step(self) -> NativeStep | None:
+        """The compiled law as a native step (the numpy backend has none)."""
+        fast = self._fast
+        if fast is None:
+            return None
+        return NativeStep(fast.symbol("step"), fast.context_address, self._u_buf, self._y_buf,
+                          lambda t, code: fast.raise_status(code), keep=(fast,))
 
 
 class DsmcController(_ArmLawController):

@@ -93,16 +93,17 @@ friction coefficient; ``mu = 0.5`` is this project's choice.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from enum import IntEnum
-from typing import Any
+from typing import Any, NoReturn
 
 import casadi as ca
 import numpy as np
 
-from controllers.block import Block, SignalError, check_vector
+from controllers.block import Block, NativeStep, SignalError, check_vector
 from controllers.compiled import compile_function
 from controllers.load_estimation import MASS_SIGNAL
 from fmu_plant.paper import FORCE_LIMIT_N, GRAVITY_M_S2, OBJECT_LENGTH_M, OBJECT_MASS_KG
@@ -794,6 +795,43 @@ def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | 
 _FROM_STEP = object()  # ForceDistribution._last: the status is the fast path's output
 
 
+#: :meth:`_CompiledBackend.step` and the fast path of :meth:`ForceDistribution.step` in C, beside the
+#: compiled solve (``NAME``): the block's native step. 1: a failed solve of a non-finite demand.
+_NATIVE_C = """
+typedef struct {
+    const NAME_context *c;
+    double *s;
+    const double *s_next, *y, *demand;
+    long long n_s, n_y, n_demand;
+} NAME_force;
+
+CASADI_SYMBOL_EXPORT int NAME_force_step(NAME_force *b, double t) {
+    (void)t;
+    double warm = b->s[b->n_s - 1];
+    if (NAME_call(b->c) != 0) return 2;
+    for (long long i = 0; i < b->n_s; ++i) b->s[i] = b->s_next[i];
+    if (b->y[b->n_y - 1] != 0.0 && warm != 0.0) { /* a warm solve that failed: once more from zero */
+        if (NAME_call(b->c) != 0) return 2;
+        for (long long i = 0; i < b->n_s; ++i) b->s[i] = b->s_next[i];
+    }
+    if (b->y[b->n_y - 1] != 0.0)
+        for (long long i = 0; i < b->n_demand; ++i)
+            if (!isfinite(b->demand[i])) return 1;
+    return 0;
+}
+"""
+
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+
+
+class _NativeState(ctypes.Structure):
+    """``NAME_force`` of :data:`_NATIVE_C`."""
+
+    _fields_ = [("c", ctypes.c_void_p), ("s", _DOUBLE_P), ("s_next", _DOUBLE_P), ("y", _DOUBLE_P),
+                ("demand", _DOUBLE_P), ("n_s", ctypes.c_longlong), ("n_y", ctypes.c_longlong),
+                ("n_demand", ctypes.c_longlong)]
+
+
 class _CompiledBackend:
     """:func:`compiled_step_function` generated to C and called via ctypes: one call per solve (two on a retry).
 
@@ -807,7 +845,7 @@ class _CompiledBackend:
         self.problem = problem
         self.n_x = problem.n_x
         self.interpreted = compiled_step_function(config, problem)
-        self.fast = compile_function(self.interpreted)
+        self.fast = compile_function(self.interpreted, _NATIVE_C)
         # 1-D views of the (n, 1) Fortran-ordered ctypes buffers
         self.demand, s, tol = (b.reshape(-1) for b in self.fast.input_buffers)
         self.y, s_next = (b.reshape(-1) for b in self.fast.output_buffers)
@@ -838,6 +876,12 @@ class _CompiledBackend:
             s[:] = self._s_next
             code = self.y[-1]
         return code
+
+    def native_state(self, n_demand: int) -> _NativeState:
+        """The state of the native step (:data:`_NATIVE_C`); its first ``n_demand`` demands are checked."""
+        return _NativeState(self.fast.context_address,
+                            *(b.ctypes.data_as(_DOUBLE_P) for b in (self._s, self._s_next, self.y, self.demand)),
+                            len(self._s), len(self.y), n_demand)
 
     def solve(self, params: np.ndarray | tuple[float, ...]) -> tuple[np.ndarray, Status]:
         """Solve for ``params``; the forces are a view of the output buffer (valid until the next solve)."""
@@ -1049,6 +1093,25 @@ class ForceDistribution(Block):
         y[:-1] = x
         y[-1] = status  # an IntEnum: its code
         return y
+
+    def native_step(self) -> NativeStep | None:
+        """The compiled solve at the nominal mass as a native step (other configurations have none)."""
+        backend = self._backend
+        if self._fast_inputs is None or not isinstance(backend, _CompiledBackend):
+            return None
+        state = backend.native_state(len(self._fast_inputs))
+
+        def sync() -> None:
+            self._last = _FROM_STEP
+
+        def explain(t: float, code: int) -> NoReturn:
+            sync()
+            if code == 1:
+                self._check_finite(self._fast_inputs)
+            backend.fast.raise_status(code)
+
+        return NativeStep(backend.fast.symbol("force_step"), ctypes.addressof(state), self._fast_inputs,
+                          backend.y, explain, sync, keep=(backend.fast, state))
 
     @staticmethod
     def _check_finite(u: np.ndarray) -> None:

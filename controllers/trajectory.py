@@ -112,15 +112,16 @@ No inputs. Outputs, in this order: ``object.x_d``, ``object.z_d``,
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, NoReturn
 
 import casadi as ca
 import numpy as np
 
-from controllers.block import Block, SignalError, arm_signals
+from controllers.block import Block, NativeStep, SignalError, arm_signals
 from controllers.compiled import CompiledFunction, compile_function
 from fmu_plant import paper
 
@@ -799,6 +800,39 @@ def _check_config(config: object) -> TrajectoryConfig:
 # ---------------------------------------------------------------------------
 # Block
 # ---------------------------------------------------------------------------
+#: :meth:`TrajectoryBlock.step` in C, beside the compiled ``ik_step`` (``NAME``): the native step.
+_NATIVE_C = """
+typedef struct {
+    const NAME_context *c;
+    double *t_in, *q_in;
+    const double *q_next, *check;
+    long long n_q, k;
+    double floor, t_start, dt, t_tol;
+} NAME_trajectory;
+
+CASADI_SYMBOL_EXPORT int NAME_trajectory_step(NAME_trajectory *s, double t) {
+    if (fabs(t - (s->t_start + (double)s->k * s->dt)) > s->t_tol) return 1;
+    s->t_in[0] = t;
+    if (NAME_call(s->c) != 0) return 2;
+    if (!(isfinite(s->check[0]) && s->check[1] >= s->floor)) return 3;
+    for (long long i = 0; i < s->n_q; ++i) s->q_in[i] = s->q_next[i];
+    s->k += 1;
+    return 0;
+}
+"""
+
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+
+
+class _NativeState(ctypes.Structure):
+    """``NAME_trajectory`` of :data:`_NATIVE_C`."""
+
+    _fields_ = [("c", ctypes.c_void_p), ("t_in", _DOUBLE_P), ("q_in", _DOUBLE_P), ("q_next", _DOUBLE_P),
+                ("check", _DOUBLE_P), ("n_q", ctypes.c_longlong), ("k", ctypes.c_longlong),
+                ("floor", ctypes.c_double), ("t_start", ctypes.c_double), ("dt", ctypes.c_double),
+                ("t_tol", ctypes.c_double)]
+
+
 class TrajectoryBlock(Block):
     """Reference generator: desired object motion, tips and joint trajectory.
 
@@ -845,7 +879,7 @@ class TrajectoryBlock(Block):
         self._n_q = k * n
         self._fast: CompiledFunction | None = None
         if self.backend == "compiled":
-            self._fast = compile_function(self.functions.ik_step)
+            self._fast = compile_function(self.functions.ik_step, _NATIVE_C)
             # 1-D views of the (column) buffers: writes go to the C inputs.
             self._t_in, self._q_in, p_in = (b.reshape(-1) for b in self._fast.input_buffers)
             p_in[:] = self._p
@@ -890,12 +924,8 @@ class TrajectoryBlock(Block):
 
     def step(self, t: float, u: np.ndarray | None = None) -> np.ndarray:
         """Outputs at ``t``; then advance ``q_d`` from ``t`` to ``t + dt``."""
-        expected = self.t_start + self._k * self.dt
-        if abs(t - expected) > self._t_tol:
-            raise SignalError(
-                f"{self.name}: expected t = {expected!r} (t_start + {self._k} dt), got {t!r}; "
-                "call reset() to start again"
-            )
+        if abs(t - (self.t_start + self._k * self.dt)) > self._t_tol:
+            self._raise_time(t)
         if u is not None and len(u) != 0:
             raise SignalError(f"{self.name}: expected no inputs, got {len(u)} values")
         if self._fast is not None:
@@ -913,6 +943,36 @@ class TrajectoryBlock(Block):
         self._q_in[:] = self._q_next
         self._k += 1
         return self._y
+
+    def _raise_time(self, t: float) -> NoReturn:
+        expected = self.t_start + self._k * self.dt
+        raise SignalError(
+            f"{self.name}: expected t = {expected!r} (t_start + {self._k} dt), got {t!r}; "
+            "call reset() to start again"
+        )
+
+    def native_step(self) -> NativeStep | None:
+        """:meth:`step` in C (the compiled backend; the CasADi one has none)."""
+        fast = self._fast
+        if fast is None:
+            return None
+        state = _NativeState(fast.context_address, *(b.ctypes.data_as(_DOUBLE_P) for b in
+                                                     (self._t_in, self._q_in, self._q_next, self._check)),
+                             self._n_q, self._k, self._floor, self.t_start, self.dt, self._t_tol)
+
+        def sync() -> None:
+            self._k = state.k
+
+        def explain(t: float, code: int) -> NoReturn:
+            sync()
+            if code == 1:
+                self._raise_time(t)
+            if code == 3:
+                _raise_singular(self.config, t, self._check, self._sigma)
+            fast.raise_status(code)
+
+        return NativeStep(fast.symbol("trajectory_step"), ctypes.addressof(state), np.zeros(0), self._y,
+                          explain, sync, keep=(fast, state))
 
 
 # ---------------------------------------------------------------------------
@@ -1007,7 +1067,7 @@ def desired_joint_trajectory(
     p = parameter_vector(config, max_step)
     idt = _IDX["dt"]
     if backend == "compiled":
-        fast = compile_function(fns.ik_step)
+        fast = compile_function(fns.ik_step, _NATIVE_C)  # the block's library: one cache entry for both
         t_in, q_in, p_in = (b.reshape(-1) for b in fast.input_buffers)
         outs = tuple(b.reshape(-1) for b in fast.output_buffers)
 

@@ -5,7 +5,9 @@ FMI functions through fmpy's ctypes bindings with preallocated arrays (fmpy's
 convenience wrappers allocate per call). Every status is checked here; an
 error raises :class:`FmuError` carrying the FMU's own log messages. The
 instance is terminated and freed by :meth:`close` (also on errors, and by the
-context manager).
+context manager). The master's loop in C calls the three per-step functions
+through the pointers, buffers and checks that :meth:`FmuBlock.native_plant`
+hands it, and comes back here for their errors.
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from difflib import get_close_matches
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from fmpy import extract, read_model_description
+
+from cosim.native_loop import NativePlant
 
 FMI_OK, FMI_WARNING = 0, 1
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
@@ -160,7 +164,7 @@ class FmuBlock:
             message = message.decode("utf-8", "replace")
         self._log.append(str(message))
 
-    def _raise(self, function: str, status: int) -> None:
+    def _raise(self, function: str, status: int) -> NoReturn:
         label = _STATUS[status] if 0 <= status < len(_STATUS) else "illegal"
         log = "\n  ".join(self._log[-10:])
         raise FmuError(f"{self.name}: {function} returned {label}" + (f":\n  {log}" if log else ""))
@@ -330,6 +334,35 @@ class FmuBlock:
         if status > FMI_WARNING:
             self._raise("getReal(outputs)", status)
         return self._out_val
+
+    def native_plant(self, step: float) -> NativePlant:
+        """The three per-step calls for the master's loop in C (:mod:`cosim.native_loop`), step ``step``.
+
+        The C calls the same FMI functions on the same instance, value references and
+        input buffer as :meth:`set_inputs`, :meth:`do_step` and :meth:`get_outputs`
+        (with ``noSetFMUStatePriorToCurrentPoint``), and checks their status the same
+        way; a failure comes back here to raise the same :class:`FmuError`. Valid
+        until :meth:`close`.
+        """
+        if self._component is None:
+            raise FmuError(f"{self.name}: expected an initialized FMU (call initialize() first)")
+        v2 = self.fmi_version == "2"
+        names = ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep") if v2 else ("fmi3GetFloat64", "fmi3SetFloat64",
+                                                                           "fmi3DoStep")
+        dll = self._fmu.dll
+        get_real, set_real, do_step = (ctypes.cast(dll[n], ctypes.c_void_p).value for n in names)
+        flags = (0, 0, 0, 0) if v2 else (*(ctypes.addressof(f) for f in self._flags),
+                                         ctypes.addressof(self._last_time))
+
+        def explain(call: int, status: int, t: float) -> NoReturn:
+            self._raise(("getReal(outputs)", "setReal(inputs)", f"doStep(t={t:.6g}, h={step:.6g})")[call], status)
+            raise FmuError(f"{self.name}: FMI call {call} returned {status}")
+
+        def sync(time: float) -> None:
+            self.time = time
+
+        return NativePlant(2 if v2 else 3, self._component, get_real, set_real, do_step, self._in_vr, self._in_val,
+                           self._out_vr, self._n_out, flags, explain, sync, keep=(self._fmu, dll))
 
     # -- by name ------------------------------------------------------------------
     def get(self, names: Sequence[str]) -> np.ndarray:

@@ -28,6 +28,11 @@ of a block is a column of it. A communication step is then one ``take`` per
 block into its input buffer (the block's own ``input_buffer`` when it offers
 one), one slice assignment of its outputs, one copy of the bus into the
 table, and the three FMI calls: no dictionaries and no allocation of arrays.
+
+Where every block offers a native step (``loop = "auto"``, the default), the
+same loop runs in C (:mod:`cosim.native_loop`) with the same results bit for
+bit; ``loop = "python"`` keeps it in Python (user blocks in Python, Jacobi
+ordering and multi-rate blocks always run there).
 """
 
 from __future__ import annotations
@@ -36,13 +41,16 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from difflib import get_close_matches
+from typing import Any
 
 import numpy as np
 
 from controllers.block import Block
+from cosim import native_loop
 from cosim.fmu_block import FmuBlock
 
 ORDERINGS = ("gauss-seidel", "jacobi")
+LOOPS = ("auto", "python", "native")
 
 
 class WiringError(ValueError):
@@ -94,6 +102,8 @@ class RunResult:
     message: str
     wall_time_s: float
     steps: int
+    loop: str = "python"  # where the loop ran: "python" or "native"
+    part_seconds: dict[str, float] | None = None  # with Master.run(time_parts=True) in the native loop
 
     def column(self, name: str) -> np.ndarray:
         try:
@@ -119,6 +129,10 @@ class Master:
     ordering : {"gauss-seidel", "jacobi"}
     every : mapping of block name to int, optional
         Run a block only every N-th step (outputs held in between).
+    loop : {"auto", "python", "native"}
+        Where the communication loop runs: in C when every block offers a
+        native step (``"auto"``; ``"native"`` insists and says why it cannot),
+        or in Python.
     """
 
     plant: FmuBlock
@@ -127,10 +141,13 @@ class Master:
     step: float
     ordering: str = "gauss-seidel"
     every: Mapping[str, int] = field(default_factory=dict)
+    loop: str = "auto"
 
     def __post_init__(self) -> None:
         if self.ordering not in ORDERINGS:
             raise WiringError(f"ordering: expected one of {ORDERINGS}, got {self.ordering!r}")
+        if self.loop not in LOOPS:
+            raise WiringError(f"loop: expected one of {LOOPS}, got {self.loop!r}")
         if not (np.isfinite(self.step) and self.step > 0):
             raise WiringError(f"step: expected a positive communication step, got {self.step!r}")
         self.connections = list(self.connections)
@@ -236,12 +253,17 @@ class Master:
         start_time: float = 0.0,
         progress: Callable[[float], None] | None = None,
         check: Callable[[int, np.ndarray], str | None] | None = None,
+        time_parts: bool = False,
     ) -> RunResult:
         """Run from ``start_time`` to ``stop_time``.
 
         ``check(k, row)`` may return a message to stop the run (divergence); the
-        rows recorded so far are returned with ``completed = False``. The plant is
-        closed on every path.
+        rows recorded so far are returned with ``completed = False``. For the
+        native loop it carries its C part as ``check.native``
+        (:class:`cosim.native_loop.NativeCheck`) and is called on the rows that
+        part flags and on the last row of every chunk (about 1 % of the run).
+        ``time_parts`` (native loop) records the seconds of each part in
+        :attr:`RunResult.part_seconds`. The plant is closed on every path.
         """
         n_steps = int(round((stop_time - start_time) / self.step))
         if n_steps < 1:
@@ -269,14 +291,23 @@ class Master:
         get_outputs, set_inputs, do_step = plant.get_outputs, plant.set_inputs, plant.do_step
         # A plant that can write its outputs straight into the bus saves the copy per step.
         direct = hasattr(plant, "output_into")
+        natives = self._native_steps(every_step, check)
         message, completed, k, n_rows = "completed", True, 0, 0
+        native: native_loop.NativeLoop | None = None
         started = time.perf_counter()
         try:
             if direct:
                 plant.output_into(bus[out_lo:out_hi])
             plant.initialize(start_time)
             report_every = max(1, n_steps // 100)
-            for k in range(n_steps + 1):
+            if natives is not None:
+                native = native_loop.NativeLoop(
+                    bus, data, start_time, h,
+                    [(n, natives[n], self._in_cols[n], self._cols[n]) for n in self._order],
+                    plant.native_plant(h), plant_cols, self._cols[plant.name],
+                    getattr(check, "native", None), time_parts)
+                message, completed = native.drive(n_steps, report_every, check, progress)
+            for k in range(n_steps + 1 if native is None else 0):
                 t = start_time + k * h
                 bus[0] = t
                 if direct:
@@ -306,10 +337,34 @@ class Master:
                 if progress is not None and k % report_every == 0:
                     progress((k + 1) / n_steps)
         except (RuntimeError, ValueError, ArithmeticError) as exc:
+            if native is not None:
+                k = native.k
             message, completed = f"stopped at t = {start_time + k * h:.4f} s: {exc}", False
         finally:
+            if native is not None:
+                n_rows = native.rows
             plant.close()
             if direct:
                 plant.output_into(None)
         wall = time.perf_counter() - started
-        return RunResult(names, self.signal_units(), data[:n_rows], completed, message, wall, max(n_rows - 1, 0))
+        return RunResult(names, self.signal_units(), data[:n_rows], completed, message, wall, max(n_rows - 1, 0),
+                         "python" if native is None else "native", None if native is None else native.parts())
+
+    def _native_steps(self, every_step: bool, check: object) -> dict[str, Any] | None:
+        """The blocks' native steps when this run's loop runs in C (``None``: in Python)."""
+        if self.loop == "python":
+            return None
+        why = native_loop.unavailable(self.plant, self.ordering, every_step, check)
+        steps = {}
+        for n in ([] if why else self._order):
+            steps[n] = self.blocks[n].native_step() if callable(getattr(self.blocks[n], "native_step", None)) \
+                else None
+            if steps[n] is None:
+                why = f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step"
+                break
+        if why is None:
+            native_loop.library()  # built (or loaded) here: a build error is not the run's failure
+            return steps
+        if self.loop == "native":
+            raise WiringError(f"loop: 'native' expected every block to run in C, but {why}")
+        return None

@@ -22,6 +22,7 @@ from cosim.fmu_block import FmuBlock
 from cosim.interrupt import Interrupted, StopRequest
 from cosim.master import Connection, Master, RunResult
 from cosim.metrics import MetricSpec, summarize
+from cosim.native_loop import NativeCheck
 from cosim.progress import PhaseTimer, Progress, shown_path, status_logger
 from cosim.recorder import write_atomic, write_json, write_results_csv
 from cosim.scenario import Scenario, ScenarioError
@@ -377,6 +378,8 @@ def divergence_check(master: Master, max_drift: float) -> Callable[[int, np.ndar
             return f"force distribution {label}: the demanded object motion cannot be met within the limits"
         return None
 
+    # Its C part for the native loop: the rows it flags are a superset of those this check stops at.
+    check.native = NativeCheck(finite=True, upper=((drift_col, max_drift),), nonzero=(status_col,))
     return check
 
 
@@ -450,6 +453,8 @@ def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool =
     if stop is not None:
         def check(k: int, row: np.ndarray) -> str | None:
             return stop.check() or diverged(k, row)
+
+        check.native = diverged.native  # a stop request is seen at the end of a chunk in the native loop
 
     result = asm.master.run(asm.stop, progress=progress, check=check)
     if stop is None or stop.signame is None:

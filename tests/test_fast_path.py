@@ -180,18 +180,18 @@ def reference_run(master: Master, stop: float) -> np.ndarray:
     return np.array(rows)
 
 
-CASES = {
-    "paper": ("paper", {}),
+CASES = {  # name: (scenario, overrides, where Master.run's loop runs)
+    "paper": ("paper", {}, "native"),
     "estimated, jacobi, controller every 3": (
-        "paper-estimated", {"simulation": {"ordering": "jacobi", "controller_every": 3}}),
-    "conventional": ("paper", {"controller": {"type": "conventional"}}),
-    "table3, FMI 3": ("paper-table3", {"plant": {"fmi": "3"}}),
+        "paper-estimated", {"simulation": {"ordering": "jacobi", "controller_every": 3}}, "python"),
+    "conventional": ("paper", {"controller": {"type": "conventional"}}, "native"),
+    "table3, FMI 3": ("paper-table3", {"plant": {"fmi": "3"}}, "native"),
 }
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_master_run_equals_the_reference_loop_bit_for_bit(case, plant_fmu):
-    name, over = CASES[case]
+    name, over, loop = CASES[case]
     over = {**over, "controller": {**over.get("controller", {}), "compare_conventional": False}}
     scn = load(name, over)
     fmu = plant_fmu(fmi=scn.data["plant"]["fmi"])
@@ -200,6 +200,7 @@ def test_master_run_equals_the_reference_loop_bit_for_bit(case, plant_fmu):
     master = assemble(scn, fmu_path=fmu).master
     result = master.run(stop, check=divergence_check(master, 1e-6))
     assert result.completed, result.message
+    assert result.loop == loop
     assert result.data.shape == expected.shape
     differ = np.flatnonzero(np.any(result.data != expected, axis=0))
     assert differ.size == 0, f"columns differ: {[(['time', *result.names])[i] for i in differ[:8]]}"
