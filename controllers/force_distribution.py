@@ -795,14 +795,19 @@ def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | 
 _FROM_STEP = object()  # ForceDistribution._last: the status is the fast path's output
 
 
-#: :meth:`_CompiledBackend.step` and the fast path of :meth:`ForceDistribution.step` in C, beside the
-#: compiled solve (``NAME``): the block's native step. 1: a failed solve of a non-finite demand.
+#: :meth:`_CompiledBackend.step` and :meth:`ForceDistribution.step` in C, beside the compiled solve
+#: (``NAME``): the block's native steps, at the nominal mass (``force_step``: the inputs are the demand)
+#: and with the mass as an input (``force_mass_step``: the demand is made of the inputs as in Python).
+#: Codes: 1 a non-finite demand (of a failed solve), 2 the call failed, 3 a bad mass, 4 not a Status.
 _NATIVE_C = """
 typedef struct {
     const NAME_context *c;
     double *s;
-    const double *s_next, *y, *demand;
+    const double *s_next, *y;
+    double *demand;
     long long n_s, n_y, n_demand;
+    const double *inputs;  /* force_mass_step: phi_f, the three accelerations, the mass */
+    double length2, inertia;  /* the object's length squared, its inertia if configured (else NaN) */
 } NAME_force;
 
 CASADI_SYMBOL_EXPORT int NAME_force_step(NAME_force *b, double t) {
@@ -819,6 +824,21 @@ CASADI_SYMBOL_EXPORT int NAME_force_step(NAME_force *b, double t) {
             if (!isfinite(b->demand[i])) return 1;
     return 0;
 }
+
+CASADI_SYMBOL_EXPORT int NAME_force_mass_step(NAME_force *b, double t) {
+    const double *u = b->inputs;
+    for (long long i = 0; i < 4; ++i)
+        if (!isfinite(u[i])) return 1;
+    double mass = u[4];
+    if (!(isfinite(mass) && mass > 0.0)) return 3;
+    for (long long i = 0; i < 4; ++i) b->demand[i] = u[i];
+    b->demand[4] = mass;
+    b->demand[5] = isnan(b->inertia) ? mass * b->length2 / 12.0 : b->inertia;
+    int rc = NAME_force_step(b, t);
+    if (rc != 0) return rc;
+    double code = b->y[b->n_y - 1];
+    return code == 0.0 || code == 1.0 || code == 2.0 ? 0 : 4;
+}
 """
 
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
@@ -829,7 +849,8 @@ class _NativeState(ctypes.Structure):
 
     _fields_ = [("c", ctypes.c_void_p), ("s", _DOUBLE_P), ("s_next", _DOUBLE_P), ("y", _DOUBLE_P),
                 ("demand", _DOUBLE_P), ("n_s", ctypes.c_longlong), ("n_y", ctypes.c_longlong),
-                ("n_demand", ctypes.c_longlong)]
+                ("n_demand", ctypes.c_longlong), ("inputs", _DOUBLE_P), ("length2", ctypes.c_double),
+                ("inertia", ctypes.c_double)]
 
 
 class _CompiledBackend:
@@ -877,11 +898,14 @@ class _CompiledBackend:
             code = self.y[-1]
         return code
 
-    def native_state(self, n_demand: int) -> _NativeState:
-        """The state of the native step (:data:`_NATIVE_C`); its first ``n_demand`` demands are checked."""
+    def native_state(self, inputs: np.ndarray | None = None) -> _NativeState:
+        """The state of the native steps (:data:`_NATIVE_C`); ``inputs``: the block's, for ``force_mass_step``."""
+        config = self.config
+        inertia = math.nan if config.inertia is None else float(config.inertia)
         return _NativeState(self.fast.context_address,
                             *(b.ctypes.data_as(_DOUBLE_P) for b in (self._s, self._s_next, self.y, self.demand)),
-                            len(self._s), len(self.y), n_demand)
+                            len(self._s), len(self.y), 4, None if inputs is None else inputs.ctypes.data_as(_DOUBLE_P),
+                            config.object_length**2, inertia)
 
     def solve(self, params: np.ndarray | tuple[float, ...]) -> tuple[np.ndarray, Status]:
         """Solve for ``params``; the forces are a view of the output buffer (valid until the next solve)."""
@@ -959,6 +983,7 @@ class ForceDistribution(Block):
         self._last: Status | object | None = None
         # The compiled path at the configured mass: the master gathers the four inputs into the demand.
         self._fast_inputs = None
+        self._mass_inputs = np.zeros(len(self.inputs)) if mass_input else None  # gathered here by the master
         if isinstance(self._backend, _CompiledBackend) and not mass_input:
             self._fast_inputs = self._backend.demand[:4]
             self._backend.demand[4:] = (self._mass, self._inertia)
@@ -1064,7 +1089,7 @@ class ForceDistribution(Block):
     @property
     def input_buffer(self) -> np.ndarray | None:
         """Where the master gathers the inputs: the compiled solver's own demand (no copy per step)."""
-        return self._fast_inputs
+        return self._fast_inputs if self._fast_inputs is not None else self._mass_inputs
 
     def step(self, t: float, u: np.ndarray) -> np.ndarray:
         """Outputs ``[F_x^1, F_z^1, ..., F_z^k, status]`` for inputs ``u`` (reused buffer)."""
@@ -1095,11 +1120,13 @@ class ForceDistribution(Block):
         return y
 
     def native_step(self) -> NativeStep | None:
-        """The compiled solve at the nominal mass as a native step (other configurations have none)."""
+        """The compiled solve as a native step (the interpreted backends have none)."""
         backend = self._backend
-        if self._fast_inputs is None or not isinstance(backend, _CompiledBackend):
+        if not isinstance(backend, _CompiledBackend):
             return None
-        state = backend.native_state(len(self._fast_inputs))
+        nominal = self._fast_inputs is not None
+        inputs = self._fast_inputs if nominal else self._mass_inputs
+        state = backend.native_state(None if nominal else inputs)
 
         def sync() -> None:
             self._last = _FROM_STEP
@@ -1107,11 +1134,16 @@ class ForceDistribution(Block):
         def explain(t: float, code: int) -> NoReturn:
             sync()
             if code == 1:
-                self._check_finite(self._fast_inputs)
+                self._check_finite(inputs)
+            if code == 3:
+                self._check_mass(inputs.tolist()[4])  # a Python float, as the Python step passes it
+            if code == 4:
+                Status(int(backend.y[-1]))  # raises, as the Python step does
             backend.fast.raise_status(code)
 
-        return NativeStep(backend.fast.symbol("force_step"), ctypes.addressof(state), self._fast_inputs,
-                          backend.y, explain, sync, keep=(backend.fast, state))
+        function = backend.fast.symbol("force_step" if nominal else "force_mass_step")
+        return NativeStep(function, ctypes.addressof(state), inputs, backend.y, explain, sync,
+                          keep=(backend.fast, state))
 
     @staticmethod
     def _check_finite(u: np.ndarray) -> None:

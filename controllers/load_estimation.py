@@ -53,14 +53,17 @@ rigid object; the measured signals are the object's velocity and the tip forces
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any
+from pathlib import Path
+from typing import Any, NoReturn
 
 import numpy as np
 
-from controllers.block import Block, SignalError
+from controllers.block import Block, NativeStep, SignalError
 from fmu_plant.paper import GRAVITY_M_S2, OBJECT_MASS_KG
 
 __all__ = ["LoadEstimationError", "LoadEstimatorConfig", "LoadEstimator", "MASS_SIGNAL", "FREE_FALL_FRACTION",
@@ -178,6 +181,7 @@ class LoadEstimator(Block):
         self.units = {"object.dx": "m/s", "object.dz": "m/s", MASS_SIGNAL: "kg"}
         self.units.update({name: "N" for name in self.inputs[2:]})
         self._y = np.zeros(1)
+        self.input_buffer = np.zeros(len(self.inputs))  # where the master gathers the inputs (and the C reads them)
         self.reset()
 
     def reset(self) -> None:
@@ -227,3 +231,60 @@ class LoadEstimator(Block):
         self._vx, self._vz = vx, vz
         self._y[0] = self.estimate
         return self._y
+
+    def native_step(self) -> NativeStep:
+        """:meth:`step` in C (``controllers/c/load_estimator.c``), from the current state."""
+        cfg = self.config
+        state = _NativeState(self.input_buffer.ctypes.data, self._y.ctypes.data, len(self.inputs), cfg.g,
+                             cfg.prior_mass, cfg.time_constant, cfg.min_mass, cfg.max_mass, FREE_FALL_FRACTION,
+                             self._t_prev is not None, self._started,
+                             0.0 if self._t_prev is None else self._t_prev, self._vx, self._vz, self._phx,
+                             self._phz, self._yx, self._yz, self.estimate)
+
+        def sync() -> None:
+            if state.has_prev:
+                self._t_prev = state.t_prev
+            self._started = bool(state.started)
+            self._vx, self._vz, self._phx, self._phz = state.vx, state.vz, state.phx, state.phz
+            self._yx, self._yz, self.estimate = state.yx, state.yz, state.estimate
+
+        def explain(t: float, code: int) -> NoReturn:
+            sync()
+            self.step(t, self.input_buffer)  # raises the Python step's error for the same inputs and state
+            raise RuntimeError(f"load: native step returned {code} where the Python step did not fail")
+
+        lib = _native_library()
+        return NativeStep(ctypes.cast(lib.load_estimator_step, ctypes.c_void_p).value, ctypes.addressof(state),
+                          self.input_buffer, self._y, explain, sync, keep=(lib, state))
+
+
+_D = ctypes.c_double
+
+
+class _NativeState(ctypes.Structure):
+    """``load_estimator`` of ``controllers/c/load_estimator.c``."""
+
+    _fields_ = [("inputs", ctypes.c_void_p), ("output", ctypes.c_void_p), ("n_inputs", ctypes.c_longlong),
+                ("g", _D), ("prior_mass", _D), ("time_constant", _D), ("min_mass", _D), ("max_mass", _D),
+                ("free_fall_fraction", _D), ("has_prev", ctypes.c_longlong), ("started", ctypes.c_longlong),
+                ("t_prev", _D), ("vx", _D), ("vz", _D), ("phx", _D), ("phz", _D), ("yx", _D), ("yz", _D),
+                ("estimate", _D)]
+
+
+_SOURCE = Path(__file__).with_name("c") / "load_estimator.c"
+
+
+@functools.cache
+def _load(path: str) -> ctypes.CDLL:
+    return ctypes.CDLL(path)
+
+
+def _native_library() -> ctypes.CDLL:
+    """The compiled ``load_estimator.c`` (built into the build cache on first use)."""
+    from fmu_plant.cache import cache_root, compile_flags, compile_shared, content_key, entry_valid
+
+    key = content_key([_SOURCE.read_bytes(), *compile_flags(), "load-estimator-v1"])
+    path = cache_root() / "functions" / f"load_estimator-{key}.so"
+    if not entry_valid(path):
+        compile_shared([_SOURCE], path)
+    return _load(str(path))

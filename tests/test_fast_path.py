@@ -182,6 +182,7 @@ def reference_run(master: Master, stop: float) -> np.ndarray:
 
 CASES = {  # name: (scenario, overrides, where Master.run's loop runs)
     "paper": ("paper", {}, "native"),
+    "estimated": ("paper-estimated", {}, "native"),
     "estimated, jacobi, controller every 3": (
         "paper-estimated", {"simulation": {"ordering": "jacobi", "controller_every": 3}}, "python"),
     "conventional": ("paper", {"controller": {"type": "conventional"}}, "native"),

@@ -51,7 +51,7 @@ def _same(python, native) -> None:
 
 @pytest.mark.parametrize("case", [("paper", {}), ("paper", {"plant": {"fmi": "3"}}),
                                   ("paper", {"controller": {"type": "conventional"}}),
-                                  ("paper-table3", {})])
+                                  ("paper-table3", {}), ("paper-estimated", {})])
 def test_a_completed_run_is_the_same_bit_for_bit(case, plant_fmu):
     python, native = _pair(plant_fmu, *case, stop=1.0)
     assert python.completed, python.message
@@ -86,6 +86,41 @@ def test_a_block_error_inside_the_loop_is_the_blocks_own(plant_fmu):
     assert not python.completed and "Jacobian nearly singular" in python.message
     _same(python, native)
     assert 0 < len(native.data) < 2001
+
+
+def test_the_load_estimators_native_step_is_its_python_step():
+    import ctypes
+
+    from controllers.block import SignalError
+    from controllers.load_estimation import LoadEstimator, LoadEstimatorConfig
+
+    cfg = LoadEstimatorConfig()
+    python, c = LoadEstimator(cfg, 1e-3), LoadEstimator(cfg, 1e-3)
+    native = c.native_step()
+    call = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double)(native.function)
+    rng = np.random.default_rng(7)
+    estimates = set()
+    for k in range(3000):
+        t = k * 1e-3
+        u = np.concatenate([0.05 * np.sin([t, 2 * t]) + 1e-4 * rng.normal(size=2),
+                            [0.5, 5.2, -0.5, 5.0] + 0.3 * rng.normal(size=4)])
+        expected = python.step(t, u)[0]
+        native.inputs[:] = u
+        assert call(native.state, t) == 0
+        assert native.outputs[0] == expected, k
+        estimates.add(expected)
+    assert len(estimates) > 1000  # the estimate moved (the comparison is not of a constant)
+    native.sync()
+    assert (c.estimate, c._phx, c._yz, c._t_prev) == (python.estimate, python._phx, python._yz, python._t_prev)
+    for bad_t, bad_u in ((3.0, [np.nan, 0, 0, 5, 0, 5]), (2.0, [0, 0, 0, 5, 0, 5])):  # non-finite; t back
+        with pytest.raises(SignalError) as from_python:
+            python.step(bad_t, np.array(bad_u, dtype=float))
+        native.inputs[:] = bad_u
+        code = call(native.state, bad_t)
+        assert code != 0
+        with pytest.raises(SignalError) as from_native:
+            native.explain(bad_t, code)
+        assert str(from_native.value) == str(from_python.value)
 
 
 def test_a_plant_error_inside_the_loop_is_the_fmus_own(plant_fmu):
@@ -179,3 +214,29 @@ def test_runs_the_native_loop_cannot_take_run_in_python(plant_fmu):
         Master(base.plant, blocks, conns, base.step, loop="native").run(0.01)
     with pytest.raises(WiringError, match="loop: expected one of"):
         Master(base.plant, base.blocks, base.connections, base.step, loop="C")
+
+
+def test_the_force_distributions_native_step_with_the_mass_as_input_is_its_python_step():
+    import ctypes
+
+    from controllers.block import SignalError
+    from controllers.force_distribution import ForceDistribution
+
+    python, c = ForceDistribution(mass_input=True), ForceDistribution(mass_input=True)
+    native = c.native_step()
+    call = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double)(native.function)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        u = np.array([0.1 * rng.normal(), *rng.normal(size=3), rng.uniform(0.8, 1.4)])
+        expected = python.step(k * 1e-3, u).copy()
+        native.inputs[:] = u
+        assert call(native.state, k * 1e-3) == 0
+        assert np.array_equal(native.outputs, expected), k
+    for bad in ([np.nan, 0, 0, 0, 1.0], [0, 0, 0, 0, -1.0], [0, 0, 0, 0, np.inf]):
+        with pytest.raises(SignalError) as from_python:
+            python.step(1.0, np.array(bad))
+        native.inputs[:] = bad
+        code = call(native.state, 1.0)
+        with pytest.raises(SignalError) as from_native:
+            native.explain(1.0, code)
+        assert str(from_native.value) == str(from_python.value)
