@@ -307,35 +307,36 @@ class Master:
                     plant.native_plant(h), plant_cols, self._cols[plant.name],
                     getattr(check, "native", None), time_parts)
                 message, completed = native.drive(n_steps, report_every, check, progress)
-            for k in range(n_steps + 1 if native is None else 0):
-                t = start_time + k * h
-                bus[0] = t
-                if direct:
-                    get_outputs()
-                else:
-                    bus[out_lo:out_hi] = get_outputs()
-                if jacobi:
-                    prev[:] = bus
-                for step, cols, u, out, every in stages:
-                    if every_step or k % every == 0:
-                        if cols is not None:  # None: a block without inputs (the trajectory)
-                            prev.take(cols, out=u, mode="clip")  # indices are in range: clip skips a buffer
-                        bus[out] = step(t, u)
-                row = data[k]
-                row[:] = bus
-                n_rows = k + 1
-                if check is not None:
-                    problem = check(k, row)
-                    if problem:
-                        message, completed = f"stopped at t = {t:.4f} s: {problem}", False
+            else:
+                for k in range(n_steps + 1):
+                    t = start_time + k * h
+                    bus[0] = t
+                    if direct:
+                        get_outputs()
+                    else:
+                        bus[out_lo:out_hi] = get_outputs()
+                    if jacobi:
+                        prev[:] = bus
+                    for step, cols, u, out, every in stages:
+                        if every_step or k % every == 0:
+                            if cols is not None:  # None: a block without inputs (the trajectory)
+                                prev.take(cols, out=u, mode="clip")  # indices are in range: clip skips a buffer
+                            bus[out] = step(t, u)
+                    row = data[k]
+                    row[:] = bus
+                    n_rows = k + 1
+                    if check is not None:
+                        problem = check(k, row)
+                        if problem:
+                            message, completed = f"stopped at t = {t:.4f} s: {problem}", False
+                            break
+                    if k == n_steps:
                         break
-                if k == n_steps:
-                    break
-                prev.take(plant_cols, out=plant_in, mode="clip")
-                set_inputs(plant_in)
-                do_step(t, h)
-                if progress is not None and k % report_every == 0:
-                    progress((k + 1) / n_steps)
+                    prev.take(plant_cols, out=plant_in, mode="clip")
+                    set_inputs(plant_in)
+                    do_step(t, h)
+                    if progress is not None and k % report_every == 0:
+                        progress((k + 1) / n_steps)
         except (RuntimeError, ValueError, ArithmeticError) as exc:
             if native is not None:
                 k = native.k
