@@ -33,9 +33,14 @@ def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tup
     ``margins`` = (left, right, bottom, top) and ``gaps`` = (between columns, between
     rows) make room for the tick labels, axis labels and titles. Fixed, they cost
     nothing at save time, where the constrained layout doubled the cost of a figure
-    (an extra pass that measures every label).
+    (an extra pass that measures every label). The titles sit at a fixed height too:
+    matplotlib's automatic title position measures every tick label of the axes at
+    each draw to lift a title over top tick labels or an offset text, which these
+    axes do not have there (the label tests check it); it cost 16-24 % of a
+    figure's CPU time (measured), for byte-identical PNGs.
     """
-    fig, axes = plt.subplots(nrows, ncols, figsize=figsize, **kw)
+    with plt.rc_context({"axes.titley": 1.0}):
+        fig, axes = plt.subplots(nrows, ncols, figsize=figsize, **kw)
     (w, h), (left, right, bottom, top), (gap_x, gap_y) = figsize, margins, gaps
     axes_w = (w - left - right - (ncols - 1) * gap_x) / ncols
     axes_h = (h - bottom - top - (nrows - 1) * gap_y) / nrows

@@ -8,12 +8,17 @@ import matplotlib.pyplot as plt
 
 
 def _texts(fig: plt.Figure) -> list[tuple[str, object]]:
-    """The visible, non-empty labels of every axes (ticks, axis labels, titles) and the figure titles."""
+    """The visible, non-empty labels of every axes (ticks, axis labels, titles, offset texts) and the figure titles.
+
+    The offset texts (a ``1e-3`` or ``+0.5`` above or beside an axis) are in because the
+    figures place their titles at a fixed height, without matplotlib's lift over them.
+    """
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     found = []
     for ax in fig.axes:
         items = [ax.xaxis.label, ax.yaxis.label, ax.title, ax._left_title, ax._right_title,
+                 ax.xaxis.get_offset_text(), ax.yaxis.get_offset_text(),
                  *ax.get_xticklabels(), *ax.get_yticklabels()]
         lo_x, hi_x = sorted(ax.get_xlim())
         lo_y, hi_y = sorted(ax.get_ylim())
