@@ -42,6 +42,9 @@ CASADI_SYMBOL_EXPORT int NAME_step(const NAME_context* c, double t) { (void)t; r
 
 
 _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "long long int"}
+#: Every product and sum rounded on its own (no fused multiply-add, which compilers for FMA targets contract
+#: to by default): the blocks' native C then computes what their Python computes.
+_FLAGS = ("-ffp-contract=off",)
 
 
 def function_key(function: ca.Function, native_code: str = "") -> str:
@@ -55,7 +58,7 @@ def function_key(function: ca.Function, native_code: str = "") -> str:
     generation (3x cheaper).
     """
     return content_key([function.serialize(), ca.__version__, repr(sorted(_CODEGEN_OPTIONS.items())), _CALL_SHIM,
-                        native_code, *compile_flags(), "compiled-function-v4"])
+                        native_code, *compile_flags(extra_flags=_FLAGS), "compiled-function-v5"])
 
 
 class _Context(ctypes.Structure):
@@ -94,7 +97,7 @@ class CompiledFunction:
                 cg.generate(str(Path(tmp)) + "/")
                 source.write_text(source.read_text() + (_CALL_SHIM + native_code).replace("NAME", self.name))
                 _log.info("%s: generated C with CasADi", self.name)
-                compile_shared([source], lib_path)
+                compile_shared([source], lib_path, extra_flags=_FLAGS)
         self._lib = ctypes.CDLL(str(lib_path))
         self._fn = getattr(self._lib, self.name)
         self._fn.restype = ctypes.c_int

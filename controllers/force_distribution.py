@@ -808,15 +808,16 @@ typedef struct {
     long long n_s, n_y, n_demand;
     const double *inputs;  /* force_mass_step: phi_f, the three accelerations, the mass */
     double length2, inertia;  /* the object's length squared, its inertia if configured (else NaN) */
+    long long status;  /* of the failed call (code 2) */
 } NAME_force;
 
 CASADI_SYMBOL_EXPORT int NAME_force_step(NAME_force *b, double t) {
     (void)t;
     double warm = b->s[b->n_s - 1];
-    if (NAME_call(b->c) != 0) return 2;
+    if ((b->status = NAME_call(b->c)) != 0) return 2;
     for (long long i = 0; i < b->n_s; ++i) b->s[i] = b->s_next[i];
     if (b->y[b->n_y - 1] != 0.0 && warm != 0.0) { /* a warm solve that failed: once more from zero */
-        if (NAME_call(b->c) != 0) return 2;
+        if ((b->status = NAME_call(b->c)) != 0) return 2;
         for (long long i = 0; i < b->n_s; ++i) b->s[i] = b->s_next[i];
     }
     if (b->y[b->n_y - 1] != 0.0)
@@ -850,7 +851,7 @@ class _NativeState(ctypes.Structure):
     _fields_ = [("c", ctypes.c_void_p), ("s", _DOUBLE_P), ("s_next", _DOUBLE_P), ("y", _DOUBLE_P),
                 ("demand", _DOUBLE_P), ("n_s", ctypes.c_longlong), ("n_y", ctypes.c_longlong),
                 ("n_demand", ctypes.c_longlong), ("inputs", _DOUBLE_P), ("length2", ctypes.c_double),
-                ("inertia", ctypes.c_double)]
+                ("inertia", ctypes.c_double), ("status", ctypes.c_longlong)]
 
 
 class _CompiledBackend:
@@ -1139,7 +1140,7 @@ class ForceDistribution(Block):
                 self._check_mass(inputs.tolist()[4])  # a Python float, as the Python step passes it
             if code == 4:
                 Status(int(backend.y[-1]))  # raises, as the Python step does
-            backend.fast.raise_status(code)
+            backend.fast.raise_status(state.status if code == 2 else code)
 
         function = backend.fast.symbol("force_step" if nominal else "force_mass_step")
         return NativeStep(function, ctypes.addressof(state), inputs, backend.y, explain, sync,

@@ -208,7 +208,10 @@ class LoadEstimator(Block):
             bad = [n for n, x in zip(self.inputs, values, strict=True) if not math.isfinite(x)]
             raise SignalError(f"load: expected finite inputs, got non-finite {bad}")
         vx, vz = values[0], values[1]
-        rx, rz = sum(values[2::2]), sum(values[3::2])
+        rx = rz = 0.0  # added left to right (sum() compensates since Python 3.12; the C does not)
+        for fx, fz in zip(values[2::2], values[3::2], strict=True):
+            rx += fx
+            rz += fz
         cfg = self.config
         if self._t_prev is not None:
             h = float(t) - self._t_prev
@@ -224,7 +227,8 @@ class LoadEstimator(Block):
             self._yx += beta * (h * rx - self._yx)
             self._yz += beta * (h * rz - self._yz)
             excitation = self._phx * self._phx + self._phz * self._phz
-            if excitation > (FREE_FALL_FRACTION * g_h) ** 2:
+            threshold = FREE_FALL_FRACTION * g_h
+            if excitation > threshold * threshold:  # a product, not ** 2 (libm's pow can differ by an ulp)
                 ratio = (self._phx * self._yx + self._phz * self._yz) / excitation
                 self.estimate = cfg.clip(ratio)
         self._t_prev = float(t)
@@ -272,6 +276,7 @@ class _NativeState(ctypes.Structure):
 
 
 _SOURCE = Path(__file__).with_name("c") / "load_estimator.c"
+_FLAGS = ("-ffp-contract=off",)  # every product and sum rounded on its own, as in Python (no fused multiply-add)
 
 
 @functools.cache
@@ -283,8 +288,8 @@ def _native_library() -> ctypes.CDLL:
     """The compiled ``load_estimator.c`` (built into the build cache on first use)."""
     from fmu_plant.cache import cache_root, compile_flags, compile_shared, content_key, entry_valid
 
-    key = content_key([_SOURCE.read_bytes(), *compile_flags(), "load-estimator-v1"])
+    key = content_key([_SOURCE.read_bytes(), *compile_flags(extra_flags=_FLAGS), "load-estimator-v2"])
     path = cache_root() / "functions" / f"load_estimator-{key}.so"
     if not entry_valid(path):
-        compile_shared([_SOURCE], path)
+        compile_shared([_SOURCE], path, extra_flags=_FLAGS)
     return _load(str(path))

@@ -808,12 +808,13 @@ typedef struct {
     const double *q_next, *check;
     long long n_q, k;
     double floor, t_start, dt, t_tol;
+    long long status;  /* of the failed call (code 2) */
 } NAME_trajectory;
 
 CASADI_SYMBOL_EXPORT int NAME_trajectory_step(NAME_trajectory *s, double t) {
     if (fabs(t - (s->t_start + (double)s->k * s->dt)) > s->t_tol) return 1;
     s->t_in[0] = t;
-    if (NAME_call(s->c) != 0) return 2;
+    if ((s->status = NAME_call(s->c)) != 0) return 2;
     if (!(isfinite(s->check[0]) && s->check[1] >= s->floor)) return 3;
     for (long long i = 0; i < s->n_q; ++i) s->q_in[i] = s->q_next[i];
     s->k += 1;
@@ -830,7 +831,7 @@ class _NativeState(ctypes.Structure):
     _fields_ = [("c", ctypes.c_void_p), ("t_in", _DOUBLE_P), ("q_in", _DOUBLE_P), ("q_next", _DOUBLE_P),
                 ("check", _DOUBLE_P), ("n_q", ctypes.c_longlong), ("k", ctypes.c_longlong),
                 ("floor", ctypes.c_double), ("t_start", ctypes.c_double), ("dt", ctypes.c_double),
-                ("t_tol", ctypes.c_double)]
+                ("t_tol", ctypes.c_double), ("status", ctypes.c_longlong)]
 
 
 class TrajectoryBlock(Block):
@@ -969,7 +970,7 @@ class TrajectoryBlock(Block):
                 self._raise_time(t)
             if code == 3:
                 _raise_singular(self.config, t, self._check, self._sigma)
-            fast.raise_status(code)
+            fast.raise_status(state.status if code == 2 else code)
 
         return NativeStep(fast.symbol("trajectory_step"), ctypes.addressof(state), np.zeros(0), self._y,
                           explain, sync, keep=(fast, state))

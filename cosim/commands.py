@@ -149,7 +149,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "results.csv, summary.json, scenario.toml, figures and a manifest.json into --out. The run "
                     "is written beside --out and renamed into place when complete; an earlier run there is "
                     "replaced as a whole, a directory holding other files is refused. Ctrl-C (SIGINT) or "
-                    "SIGTERM stops at the next communication step and saves what was recorded.",
+                    "SIGTERM stops within a few communication steps and saves what was recorded.",
         epilog="exit status: 0 completed, 1 the run diverged (what was recorded is saved), 2 bad input (nothing "
                "written), 130 interrupted (what was recorded is saved, \"interrupted\": true).")
     r.add_argument("scenario", nargs="?",

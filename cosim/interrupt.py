@@ -1,10 +1,11 @@
-"""SIGINT and SIGTERM during a run: stop at the next communication step, then save.
+"""SIGINT and SIGTERM during a run: stop within a few communication steps, then save.
 
 While a :class:`StopRequest` is installed, the first SIGINT or SIGTERM is
 recorded. In the simulation loop the master's ``check`` callback sees it and
-ends the run at the next communication step, so the rows recorded so far are
-kept. In the phases that do not step (building the FMU, compiling the
-controllers, rendering figures) :meth:`StopRequest.immediate` makes the signal
+ends the run at the next communication step (the master's loop in C: at the end
+of its chunk, within 32 steps), so the rows recorded so far are kept. In the
+phases that do not step (building the FMU, compiling the controllers, rendering
+figures) :meth:`StopRequest.immediate` makes the signal
 raise :class:`Interrupted` at once. Further signals after the first are
 recorded only: saving what was recorded is not interrupted.
 """

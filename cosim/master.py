@@ -37,6 +37,7 @@ ordering and multi-rate blocks always run there).
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -48,6 +49,9 @@ import numpy as np
 from controllers.block import Block
 from cosim import native_loop
 from cosim.fmu_block import FmuBlock
+from fmu_plant.cache import BuildError, CacheError
+
+_log = logging.getLogger(__name__)
 
 ORDERINGS = ("gauss-seidel", "jacobi")
 LOOPS = ("auto", "python", "native")
@@ -358,13 +362,18 @@ class Master:
         why = native_loop.unavailable(self.plant, self.ordering, every_step, check)
         steps = {}
         for n in ([] if why else self._order):
-            steps[n] = self.blocks[n].native_step() if callable(getattr(self.blocks[n], "native_step", None)) \
-                else None
+            steps[n] = native_loop.offered_step(self.blocks[n])
             if steps[n] is None:
-                why = f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step"
+                why = f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step of its own"
                 break
         if why is None:
-            native_loop.library()  # built (or loaded) here: a build error is not the run's failure
+            try:
+                native_loop.library()  # built (or loaded) before the run: its error is not a run's failure
+            except (BuildError, CacheError, OSError) as exc:
+                if self.loop == "native":
+                    raise
+                _log.warning("the master's loop in C is not available (%s): the run goes on in Python", exc)
+                return None
             return steps
         if self.loop == "native":
             raise WiringError(f"loop: 'native' expected every block to run in C, but {why}")

@@ -8,8 +8,9 @@ functions in the same order as the Python loop, on the same buffers and index
 arrays, so the recorded table is the same bit for bit; it only leaves out the
 interpreter between the calls (about two thirds of a step's cost).
 
-The loop returns to Python in chunks (at the progress points, about every 1 %
-of the run), so progress, the run's check and Ctrl-C keep working, and on
+The loop returns to Python in chunks (at most :data:`CHUNK_STEPS` communication
+steps, and at the progress points), so progress, the run's check (a stop
+request: the run stops at the end of the chunk) and Ctrl-C keep working, and on
 anything it does not decide itself: a block's failure (the block's
 ``explain`` raises the error its Python ``step`` would have raised), the
 plant's failure (the FMU block raises its error) and a row that the check's C
@@ -37,6 +38,8 @@ _FLAGS = ("-ffp-contract=off",)  # t = t0 + k h rounded as Python rounds it (no 
 # native_run's results and the plant calls (c/native_loop.c)
 DONE, STAGE_FAILED, PLANT_FAILED, CHECK_FLAGGED = 0, 1, 2, 3
 PLANT_CALLS = ("getReal(outputs)", "setReal(inputs)", "doStep")
+#: The most communication steps the loop runs before it returns to Python (a stop request is seen there).
+CHUNK_STEPS = 32
 
 
 @dataclass(frozen=True)
@@ -183,10 +186,15 @@ class NativeLoop:
         for i, (name, step, cols, out) in enumerate(stages):
             cols = np.ascontiguousarray(cols, dtype=np.int64)
             n_in, n_out = len(cols), out.stop - out.start
+            if not isinstance(step, NativeStep) or not (step.function and step.state):
+                raise ValueError(f"{name}.native_step(): expected a NativeStep with a function and a state, "
+                                 f"got {step!r}")
             if step.inputs.shape != (n_in,) or step.outputs.shape != (n_out,) or not all(
-                    b.dtype == np.float64 and b.flags.c_contiguous for b in (step.inputs, step.outputs)):
+                    b.dtype == np.float64 and b.flags.c_contiguous for b in (step.inputs, step.outputs)) \
+                    or not step.inputs.flags.writeable:
                 raise ValueError(f"{name}.native_step(): expected contiguous float64 buffers of {n_in} inputs "
-                                 f"and {n_out} outputs, got shapes {step.inputs.shape} and {step.outputs.shape}")
+                                 f"(writeable) and {n_out} outputs, got shapes {step.inputs.shape} and "
+                                 f"{step.outputs.shape}")
             stage_array[i] = _Stage(step.function, step.state, _address(cols), _address(step.inputs), n_in,
                                     _address(step.outputs), out.start, n_out)
             keep += [cols, step]
@@ -238,10 +246,10 @@ class NativeLoop:
         try:
             while True:
                 last = k if not resume and k % report_every == 0 else (k // report_every + 1) * report_every
-                last = min(last, n_steps)
+                last = min(last, n_steps, k + CHUNK_STEPS)
                 result = run(pointer, k, last, int(resume))
+                self.k = k = loop.k  # first: what follows may raise (a block's sync, Ctrl-C)
                 self._sync()
-                self.k = k = loop.k
                 t = t0 + k * h
                 if result == STAGE_FAILED:
                     self.rows = k
@@ -261,7 +269,7 @@ class NativeLoop:
                 if k == n_steps:
                     return "completed", True
                 if progress is not None and k % report_every == 0:
-                    progress((k + 1) / n_steps)
+                    progress((k + 1) / n_steps)  # before the plant's step of k (the Python loop: after it)
                 resume = True
         finally:
             steps = min(self.k, n_steps)  # plant steps done: one per iteration before k
@@ -273,6 +281,24 @@ class NativeLoop:
         if self.part_seconds is None:
             return None
         return dict(zip(self.part_names, self.part_seconds.tolist(), strict=True))
+
+
+def offered_step(block: Any) -> NativeStep | None:
+    """``block.native_step()`` when it stands for the block's ``step``; ``None`` otherwise.
+
+    A subclass that overrides ``step`` (a user's controller derived from ours) and
+    not ``native_step`` inherits a native step that is not its own: it runs in the
+    Python loop.
+    """
+    native = getattr(block, "native_step", None)
+    if not callable(native) or "step" in vars(block) or "native_step" in vars(block):
+        return None
+    mro = type(block).__mro__
+    step_owner = next((c for c in mro if "step" in vars(c)), None)
+    native_owner = next((c for c in mro if "native_step" in vars(c)), None)
+    if step_owner is None or native_owner is None or not issubclass(native_owner, step_owner):
+        return None
+    return native()
 
 
 def unavailable(plant: Any, ordering: str, every_step: bool, check: object) -> str | None:

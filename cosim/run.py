@@ -445,7 +445,11 @@ def _parameter_source(name: str) -> str:
 
 def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool = True,
                  stop: StopRequest | None = None) -> RunResult:
-    """Run ``asm`` to its stop time; a signal recorded by ``stop`` ends it at the next communication step."""
+    """Run ``asm`` to its stop time; a signal recorded by ``stop`` ends it within a few communication steps.
+
+    At the next one in the master's Python loop, at the end of the chunk (within
+    :data:`cosim.native_loop.CHUNK_STEPS`) in its loop in C.
+    """
     check_record_size(asm)
     progress = Progress(label, show_progress)
     diverged = divergence_check(asm.master, float(scn.data["metrics"]["max_drift"]))
@@ -552,7 +556,7 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     The run is written into a temporary directory beside ``out`` and renamed into
     place when complete (see :mod:`cosim.outdir` for the policy towards an
     existing ``out``). With ``stop`` (installed by the caller), SIGINT/SIGTERM
-    ends the simulation at the next communication step and what was recorded is
+    ends the simulation within a few communication steps and what was recorded is
     saved with ``"interrupted": true``; a finished DSMC run is kept when the
     baseline is interrupted. Interrupted before the first step, nothing is
     written and :class:`~cosim.interrupt.Interrupted` is raised.

@@ -108,7 +108,9 @@ def _load(blk: LoadEstimator) -> Step:
 
     def step(t: float, u: np.ndarray) -> np.ndarray:
         vx, vz = float(u[0]), float(u[1])
-        rx, rz = sum(u[2::2].tolist()), sum(u[3::2].tolist())
+        rx = rz = 0.0  # left to right, as the block adds them
+        for fx, fz in zip(u[2::2].tolist(), u[3::2].tolist(), strict=True):
+            rx, rz = rx + fx, rz + fz
         if s["t"] is not None:
             h = t - s["t"]
             g_h = cfg.g * h
@@ -120,7 +122,7 @@ def _load(blk: LoadEstimator) -> Step:
             s["yx"] += beta * (h * rx - s["yx"])
             s["yz"] += beta * (h * rz - s["yz"])
             excitation = s["px"] * s["px"] + s["pz"] * s["pz"]
-            if excitation > (FREE_FALL_FRACTION * g_h) ** 2:
+            if excitation > (FREE_FALL_FRACTION * g_h) * (FREE_FALL_FRACTION * g_h):
                 s["m"] = cfg.clip((s["px"] * s["yx"] + s["pz"] * s["yz"]) / excitation)
         s["t"], s["vx"], s["vz"] = t, vx, vz
         return np.array([s["m"]])

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 from controllers.block import Block
+from controllers.dsmc import DsmcController
+from cosim import native_loop
 from cosim.master import Connection, Master, WiringError
 from cosim.native_loop import NativeCheck
 from cosim.run import CONTROLLER, FORCE, TRAJECTORY, assemble, divergence_check
@@ -88,13 +90,14 @@ def test_a_block_error_inside_the_loop_is_the_blocks_own(plant_fmu):
     assert 0 < len(native.data) < 2001
 
 
-def test_the_load_estimators_native_step_is_its_python_step():
+@pytest.mark.parametrize("contacts", [2, 4])
+def test_the_load_estimators_native_step_is_its_python_step(contacts):
     import ctypes
 
     from controllers.block import SignalError
     from controllers.load_estimation import LoadEstimator, LoadEstimatorConfig
 
-    cfg = LoadEstimatorConfig()
+    cfg = LoadEstimatorConfig(n_contacts=contacts)
     python, c = LoadEstimator(cfg, 1e-3), LoadEstimator(cfg, 1e-3)
     native = c.native_step()
     call = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double)(native.function)
@@ -102,8 +105,8 @@ def test_the_load_estimators_native_step_is_its_python_step():
     estimates = set()
     for k in range(3000):
         t = k * 1e-3
-        u = np.concatenate([0.05 * np.sin([t, 2 * t]) + 1e-4 * rng.normal(size=2),
-                            [0.5, 5.2, -0.5, 5.0] + 0.3 * rng.normal(size=4)])
+        forces = np.tile([0.5, 10.2 / contacts], contacts) + 0.3 * rng.normal(size=2 * contacts)
+        u = np.concatenate([0.05 * np.sin([t, 2 * t]) + 1e-4 * rng.normal(size=2), forces])
         expected = python.step(t, u)[0]
         native.inputs[:] = u
         assert call(native.state, t) == 0
@@ -112,7 +115,8 @@ def test_the_load_estimators_native_step_is_its_python_step():
     assert len(estimates) > 1000  # the estimate moved (the comparison is not of a constant)
     native.sync()
     assert (c.estimate, c._phx, c._yz, c._t_prev) == (python.estimate, python._phx, python._yz, python._t_prev)
-    for bad_t, bad_u in ((3.0, [np.nan, 0, 0, 5, 0, 5]), (2.0, [0, 0, 0, 5, 0, 5])):  # non-finite; t back
+    ok = [0.0, 0.0] + [0.0, 5.0] * contacts
+    for bad_t, bad_u in ((3.0, [np.nan, *ok[1:]]), (2.0, ok)):  # a non-finite input; t going back
         with pytest.raises(SignalError) as from_python:
             python.step(bad_t, np.array(bad_u, dtype=float))
         native.inputs[:] = bad_u
@@ -210,7 +214,7 @@ def test_runs_the_native_loop_cannot_take_run_in_python(plant_fmu):
     conns = [*base.connections, Connection("plant.arm1.q[1]", "gain.u")]
     mixed = Master(base.plant, blocks, conns, base.step)
     assert mixed.run(0.01).loop == "python"
-    with pytest.raises(WiringError, match="block 'gain' \\(_Gain\\) has no native step"):
+    with pytest.raises(WiringError, match="block 'gain' \\(_Gain\\) has no native step of its own"):
         Master(base.plant, blocks, conns, base.step, loop="native").run(0.01)
     with pytest.raises(WiringError, match="loop: expected one of"):
         Master(base.plant, base.blocks, base.connections, base.step, loop="C")
@@ -240,3 +244,45 @@ def test_the_force_distributions_native_step_with_the_mass_as_input_is_its_pytho
         with pytest.raises(SignalError) as from_native:
             native.explain(1.0, code)
         assert str(from_native.value) == str(from_python.value)
+
+
+class _ClippedDsmc(DsmcController):
+    """A user's controller derived from ours that changes ``step``: its inherited native step is not its own."""
+
+    def step(self, t: float, u: np.ndarray) -> np.ndarray:
+        y = super().step(t, u).copy()
+        y[:self.n_arms * self.n_segments] = np.clip(y[:self.n_arms * self.n_segments], -0.01, 0.01)
+        return y
+
+
+def test_a_subclass_that_overrides_step_runs_in_python(plant_fmu):
+    scn = load("paper", {"controller": {"compare_conventional": False}})
+    master = assemble(scn, fmu_path=plant_fmu()).master
+    base = master.blocks[CONTROLLER]
+    clipped = _ClippedDsmc(base.gains, name=CONTROLLER)
+    own = Master(master.plant, {**master.blocks, CONTROLLER: clipped}, master.connections, master.step)
+    result = own.run(0.05)
+    assert result.loop == "python"
+    assert np.max(np.abs(result.column("controller.arm1.T[1]"))) <= 0.01
+    with pytest.raises(WiringError, match="'controller' \\(_ClippedDsmc\\) has no native step of its own"):
+        Master(master.plant, {**master.blocks, CONTROLLER: clipped}, master.connections, master.step,
+               loop="native").run(0.05)
+    assert native_loop.offered_step(base) is not None  # ours has one
+
+
+def test_without_the_loops_library_an_auto_run_goes_on_in_python(plant_fmu, monkeypatch, caplog):
+    from fmu_plant.cache import BuildError
+
+    def broken() -> None:
+        raise BuildError("C compilation failed (test)")
+
+    monkeypatch.setattr(native_loop, "library", broken)
+    scn = load("paper", {"controller": {"compare_conventional": False}})
+    master = assemble(scn, fmu_path=plant_fmu()).master
+    with caplog.at_level("WARNING"):
+        result = master.run(0.01)
+    assert result.loop == "python" and result.completed
+    assert "C compilation failed (test)" in caplog.text
+    master.loop = "native"
+    with pytest.raises(BuildError, match="C compilation failed"):
+        master.run(0.01)

@@ -1,7 +1,7 @@
 /* controllers.load_estimation.LoadEstimator.step as a native step (controllers.block.NativeStep).
 
-   The same operations in the same order as the Python step, on the same doubles (libm's expm1 and pow,
-   which Python's math.expm1 and float ** 2 call), so the estimate is the same bit for bit. */
+   The same operations in the same order as the Python step, on the same doubles (libm's expm1, which
+   Python's math.expm1 calls; built with -ffp-contract=off), so the estimate is the same bit for bit. */
 
 #include <math.h>
 
@@ -39,7 +39,8 @@ int load_estimator_step(load_estimator *s, double t) {
         s->yx += beta * (h * rx - s->yx);
         s->yz += beta * (h * rz - s->yz);
         double excitation = s->phx * s->phx + s->phz * s->phz;
-        if (excitation > pow(s->free_fall_fraction * g_h, 2.0)) {
+        double threshold = s->free_fall_fraction * g_h;
+        if (excitation > threshold * threshold) {
             double ratio = (s->phx * s->yx + s->phz * s->yz) / excitation;
             double m = s->min_mass > ratio ? s->min_mass : ratio; /* Python's min(max(ratio, lo), hi) */
             s->estimate = s->max_mass < m ? s->max_mass : m;
