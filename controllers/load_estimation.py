@@ -280,16 +280,15 @@ _FLAGS = ("-ffp-contract=off",)  # every product and sum rounded on its own, as 
 
 
 @functools.cache
-def _load(path: str) -> ctypes.CDLL:
-    return ctypes.CDLL(path)
+def _library(root: Path) -> ctypes.CDLL:
+    from fmu_plant.cache import cached_library
+
+    return ctypes.CDLL(str(cached_library("functions", "load_estimator", [_SOURCE], extra_flags=_FLAGS,
+                                          key_parts=["load-estimator-v2"])))
 
 
 def _native_library() -> ctypes.CDLL:
-    """The compiled ``load_estimator.c`` (built into the build cache on first use)."""
-    from fmu_plant.cache import cache_root, compile_flags, compile_shared, content_key, entry_valid
+    """The compiled ``load_estimator.c``: built into the build cache on first use, then loaded once per cache."""
+    from fmu_plant.cache import cache_root
 
-    key = content_key([_SOURCE.read_bytes(), *compile_flags(extra_flags=_FLAGS), "load-estimator-v2"])
-    path = cache_root() / "functions" / f"load_estimator-{key}.so"
-    if not entry_valid(path):
-        compile_shared([_SOURCE], path, extra_flags=_FLAGS)
-    return _load(str(path))
+    return _library(cache_root())

@@ -356,7 +356,6 @@ class FmuBlock:
 
         def explain(call: int, status: int, t: float) -> NoReturn:
             self._raise(("getReal(outputs)", "setReal(inputs)", f"doStep(t={t:.6g}, h={step:.6g})")[call], status)
-            raise FmuError(f"{self.name}: FMI call {call} returned {status}")
 
         def sync(time: float) -> None:
             self.time = time

@@ -265,7 +265,8 @@ class Master:
         rows recorded so far are returned with ``completed = False``. For the
         native loop it carries its C part as ``check.native``
         (:class:`cosim.native_loop.NativeCheck`) and is called on the rows that
-        part flags and on the last row of every chunk (about 1 % of the run).
+        part flags and on the last row of every chunk (at most
+        :data:`cosim.native_loop.CHUNK_STEPS` steps, and at the progress points).
         ``time_parts`` (native loop) records the seconds of each part in
         :attr:`RunResult.part_seconds`. The plant is closed on every path.
         """
@@ -361,11 +362,13 @@ class Master:
             return None
         why = native_loop.unavailable(self.plant, self.ordering, every_step, check)
         steps = {}
-        for n in ([] if why else self._order):
-            steps[n] = native_loop.offered_step(self.blocks[n])
-            if steps[n] is None:
-                why = f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step of its own"
-                break
+        if why is None:
+            for n in self._order:
+                step = native_loop.offered_step(self.blocks[n])
+                if step is None:
+                    why = f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step of its own"
+                    break
+                steps[n] = step
         if why is None:
             try:
                 native_loop.library()  # built (or loaded) before the run: its error is not a run's failure

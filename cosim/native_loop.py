@@ -30,7 +30,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from controllers.block import NativeStep
-from fmu_plant.cache import cache_root, compile_flags, compile_shared, content_key, entry_valid
+from fmu_plant.cache import cache_root, cached_library
 
 _SOURCE = Path(__file__).with_name("c") / "native_loop.c"
 _FLAGS = ("-ffp-contract=off",)  # t = t0 + k h rounded as Python rounds it (no fused multiply-add)
@@ -116,32 +116,24 @@ class _Loop(ctypes.Structure):
                 ("k", _I64), ("where", ctypes.c_int32), ("status", ctypes.c_int32)]
 
 
-def library_key() -> str:
-    """Cache key of the loop's library: its source, the FMI headers it includes, the compiler flags."""
+@functools.cache
+def _library(root: Path) -> ctypes.CDLL:
     from fmu_plant.build import fmi_include_dir
 
     include = fmi_include_dir("3")
     headers = [(include / h).read_bytes() for h in ("fmi2FunctionTypes.h", "fmi2TypesPlatform.h",
                                                     "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")]
-    return content_key([_SOURCE.read_bytes(), *headers, *compile_flags(extra_flags=_FLAGS), "native-loop-v1"])
-
-
-@functools.cache
-def _library(path: str) -> ctypes.CDLL:
-    lib = ctypes.CDLL(path)
+    path = cached_library("native", "native_loop", [_SOURCE], [fmi_include_dir("2"), include], extra_flags=_FLAGS,
+                          key_parts=[*headers, "native-loop-v1"])
+    lib = ctypes.CDLL(str(path))
     lib.native_run.restype = ctypes.c_int
     lib.native_run.argtypes = [ctypes.POINTER(_Loop), ctypes.c_int64, ctypes.c_int64, ctypes.c_int32]
     return lib
 
 
 def library() -> ctypes.CDLL:
-    """The compiled loop (built into the build cache on first use, then loaded once per process)."""
-    from fmu_plant.build import fmi_include_dir
-
-    path = cache_root() / "native" / f"native_loop-{library_key()}.so"
-    if not entry_valid(path):
-        compile_shared([_SOURCE], path, [fmi_include_dir("2"), fmi_include_dir("3")], extra_flags=_FLAGS)
-    return _library(str(path))
+    """The compiled loop: built into the build cache on first use, then loaded once per process and cache."""
+    return _library(cache_root())
 
 
 def _address(a: np.ndarray | ctypes.Array | None) -> int | None:

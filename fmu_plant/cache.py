@@ -124,6 +124,21 @@ def compile_shared(
         record_entry(output)
 
 
+def cached_library(kind: str, name: str, sources: Iterable[Path], include_dirs: Iterable[Path] = (), *,
+                   extra_flags: Iterable[str] = (), key_parts: Iterable[str | bytes] = ()) -> Path:
+    """The shared library of C ``sources`` in the cache (``KIND/NAME-KEY.so``), compiled when absent or corrupt.
+
+    The key covers the sources' bytes, ``key_parts`` (headers they include, a
+    version tag) and the compiler flags.
+    """
+    sources, extra_flags = [Path(s) for s in sources], tuple(extra_flags)
+    key = content_key([*(s.read_bytes() for s in sources), *key_parts, *compile_flags(extra_flags=extra_flags)])
+    path = cache_root() / kind / f"{name}-{key}.so"
+    if not entry_valid(path):
+        compile_shared(sources, path, include_dirs, extra_flags=extra_flags)
+    return path
+
+
 # -- entries: integrity -------------------------------------------------------------
 
 
