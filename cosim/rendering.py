@@ -214,6 +214,7 @@ class FigureWorker:
         if self._closed:
             return
         processes = list((self._pool._processes or {}).values())
+        manager = self._pool._executor_manager_thread  # None before the first submit
         try:
             if wait:
                 concurrent.futures.wait(self._submitted)
@@ -226,6 +227,12 @@ class FigureWorker:
                 # busy one ignores SIGTERM (the parent decides), so it is killed too.
                 process.kill()
                 process.join()
+            if manager is not None:
+                # Python 3.11's exit handler of concurrent.futures wakes every live pool's manager thread
+                # through a pipe that thread closes when it sees the killed processes: ended here first,
+                # the handler no longer knows it (otherwise, now and then, "OSError: [Errno 9] Bad file
+                # descriptor" at exit).
+                manager.join(timeout=10)
             if self._dir is not None:
                 self._dir.cleanup()
                 self._dir, self._files = None, {}
