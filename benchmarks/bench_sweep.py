@@ -8,15 +8,16 @@ only) twice, in one invocation:
    timing as the workers build theirs in the sweep's start-up, kept and reset
    from point to point, run, summarize);
 2. with ``tentacle-cosim sweep``, the command a user runs, in a new process
-   each time: an embedded local Dask cluster of ``--workers`` processes (default
-   2) forked from a server that imports the toolchain while the sweep is planned
-   (:mod:`cosim.worker_server`), into a temporary directory, without the figure.
+   each time: an embedded local Dask cluster of ``--workers`` workers (default
+   2; ``--local-workers``: threads of that process by default, where the loop
+   runs in C, or processes forked from a server that imports the toolchain,
+   :mod:`cosim.worker_server`), into a temporary directory, without the figure.
 
 It prints both wall times (the sweep's from its ``sweep.json``: from the start
 of the sweep, after its plan, to its end) and the speed-up end to end, without
-the cluster's start-up (starting the worker processes and assembling the loop in
-them), and without start-up and shutdown (closing the worker processes after
-the last run); the whole command's wall time (interpreter start, imports, plan,
+the cluster's start-up (importing Dask's ``distributed``, starting the workers and
+assembling the loop in them), and without start-up and shutdown (closing the
+workers after the last run); the whole command's wall time (interpreter start, imports, plan,
 sweep, table); and the throughput the machine offers to that many concurrent
 processes right now (a shared machine offers less than its CPU count), for a
 pure-Python loop (``available``) and for sweep points run by plain processes
@@ -27,7 +28,8 @@ build cache (warmed before timing), so neither side compiles.
 It also prints the median wall time of one run (the simulation alone) on
 each side: a loop slower inside a worker than in this process shows there.
 
-    python benchmarks/bench_sweep.py [--points 8] [--workers 2] [--stop SECONDS] [--repeats 3]
+    python benchmarks/bench_sweep.py [--points 8] [--workers 2] [--local-workers auto] [--stop SECONDS]
+                                     [--repeats 3]
 """
 
 from __future__ import annotations
@@ -119,7 +121,7 @@ def sequential(plan) -> tuple[float, list[dict]]:
     return time.perf_counter() - started, rows
 
 
-def cli_sweep(grid: str, sets: list[str], workers: int) -> tuple[float, dict, list[dict]]:
+def cli_sweep(grid: str, sets: list[str], workers: int, local_workers: str) -> tuple[float, dict, list[dict]]:
     """Run ``tentacle-cosim sweep`` in a new process: (its wall seconds, its sweep.json, its rows)."""
     import json
     import subprocess
@@ -129,8 +131,8 @@ def cli_sweep(grid: str, sets: list[str], workers: int) -> tuple[float, dict, li
 
     with tempfile.TemporaryDirectory() as tmp:
         command = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "sweep",
-                   "--grid", grid, *[f"--set={s}" for s in sets], "--workers", str(workers), "--out", tmp,
-                   "--no-figure", "--quiet"]
+                   "--grid", grid, *[f"--set={s}" for s in sets], "--workers", str(workers),
+                   "--local-workers", local_workers, "--out", tmp, "--no-figure", "--quiet"]
         started = time.perf_counter()
         proc = subprocess.run(command, capture_output=True, text=True, check=False)
         wall = time.perf_counter() - started
@@ -144,7 +146,9 @@ def cli_sweep(grid: str, sets: list[str], workers: int) -> tuple[float, dict, li
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=8, help="points of the mass grid (default 8)")
-    ap.add_argument("--workers", type=int, default=2, help="worker processes of the local cluster (default 2)")
+    ap.add_argument("--workers", type=int, default=2, help="workers of the local cluster (default 2)")
+    ap.add_argument("--local-workers", choices=("auto", "threads", "processes"), default="auto",
+                    help="the sweep's --local-workers (default auto)")
     ap.add_argument("--stop", type=float, default=None, help="simulated time per run (default: the paper's)")
     ap.add_argument("--repeats", type=int, default=3, help="pairs of measurements (default 3; the median is kept)")
     args = ap.parse_args()
@@ -171,7 +175,7 @@ def main() -> None:
         before = effective_cores(args.workers)
         ceiling = workload_ceiling(plan, args.workers)
         seq_wall, seq_rows = sequential(plan)
-        command_wall, sweep, rows = cli_sweep(grid, sets, args.workers)
+        command_wall, sweep, rows = cli_sweep(grid, sets, args.workers, args.local_workers)
         if sweep["counts"]["ok"] != len(plan.points):
             raise RuntimeError(f"sweep: expected every run ok, got {sweep['counts']}")
         cores = min(before, effective_cores(args.workers))
@@ -182,6 +186,7 @@ def main() -> None:
              "seq_run": statistics.median(row["wall_time_s"] for row in seq_rows),
              "sweep_run": statistics.median(row["wall_time_s"] for row in rows)}
         results.append(x)
+        cluster = sweep["cluster"]
         print(f"  {'#' + str(r + 1):>3} {cores:8.2f}x {ceiling:6.2f}x {seq_wall:9.2f}s {wall:5.2f}s "
               f"{startup:7.2f}s {compute:4.2f}s {shutdown:7.2f}s {x['e2e']:7.2f}x {x['no_startup']:6.2f}x "
               f"{x['no_both']:7.2f}x {command_wall:6.2f}s {x['seq_run']:6.3f}s {x['sweep_run']:7.3f}s"
@@ -195,7 +200,7 @@ def main() -> None:
         if not kept or (label != "all pairs" and len(kept) == len(results)):
             continue
         med = {k: statistics.median(x[k] for x in kept) for k in kept[0] if k != "quiet"}
-        print(f"  median over {label} ({len(kept)}) with {args.workers} worker processes: {med['e2e']:.2f}x end "
+        print(f"  median over {label} ({len(kept)}) on a {cluster}: {med['e2e']:.2f}x end "
               f"to end, {med['no_startup']:.2f}x without the cluster's start-up ({med['startup']:.2f} s), "
               f"{med['no_both']:.2f}x without start-up and shutdown; {med['cores']:.2f}x available, "
               f"{med['ceiling']:.2f}x ceiling of this workload; one run {med['seq_run']:.3f} s in this process, "

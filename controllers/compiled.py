@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+import re
 import tempfile
 from pathlib import Path
 from typing import NoReturn
@@ -42,6 +43,10 @@ CASADI_SYMBOL_EXPORT int NAME_step(const NAME_context* c, double t) { (void)t; r
 
 
 _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "long long int"}
+#: A file-scope variable of the generated C (not a constant, not a function): the memory pool and counters of
+#: an embedded solver (``casadi_fN_mem``, ``casadi_fN_mem_counter``, ...), which CasADi checks out and releases
+#: on every call without a lock.
+_STATIC_DATA = re.compile(r"^static (?!const\b)([^()\n]*;)$", re.MULTILINE)
 #: Every product and sum rounded on its own (no fused multiply-add, which compilers for FMA targets contract
 #: to by default): the blocks' native C then computes what their Python computes.
 _FLAGS = ("-ffp-contract=off",)
@@ -58,7 +63,21 @@ def function_key(function: ca.Function, native_code: str = "") -> str:
     generation (3x cheaper).
     """
     return content_key([function.serialize(), ca.__version__, repr(sorted(_CODEGEN_OPTIONS.items())), _CALL_SHIM,
-                        native_code, *compile_flags(extra_flags=_FLAGS), "compiled-function-v5"])
+                        native_code, *compile_flags(extra_flags=_FLAGS), _STATIC_DATA.pattern,
+                        "compiled-function-v6"])
+
+
+def thread_local_statics(source: str) -> str:
+    """``source`` (generated C) with every file-scope variable thread-local (C11 ``_Thread_local``).
+
+    A generated function with an embedded solver (the force distribution's SQP
+    method) keeps the solver's memory in a static pool that every call checks
+    out and releases without a lock. Two loops in one process (the threads of a
+    local sweep's workers) would then share it, and a call that finds the pool
+    taken fails. Thread-local, each thread has its pool: the calls of one thread
+    never overlap.
+    """
+    return _STATIC_DATA.sub(r"static _Thread_local \1", source)
 
 
 class _Context(ctypes.Structure):
@@ -95,7 +114,8 @@ class CompiledFunction:
                 cg.add(function)
                 source = Path(tmp) / f"{self.name}.c"
                 cg.generate(str(Path(tmp)) + "/")
-                source.write_text(source.read_text() + (_CALL_SHIM + native_code).replace("NAME", self.name))
+                source.write_text(thread_local_statics(source.read_text())
+                                  + (_CALL_SHIM + native_code).replace("NAME", self.name))
                 _log.info("%s: generated C with CasADi", self.name)
                 compile_shared([source], lib_path, extra_flags=_FLAGS)
         self._lib = ctypes.CDLL(str(lib_path))

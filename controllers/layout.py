@@ -31,6 +31,7 @@ Geometry conventions as in :mod:`controllers.trajectory`: absolute angles,
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -105,6 +106,9 @@ def arc_guess(base: Sequence[float], tip: Sequence[float], n: int, delta: float,
 
 
 _IK_SOLVERS: dict[int, ca.Function] = {}
+#: One static IK solve at a time in a process (threads of a local sweep): a solver's ``stats()`` are those of
+#: its last call, whichever thread made it, and IPOPT's default linear solver (MUMPS) keeps global state.
+_IK_LOCK = threading.Lock()
 
 
 def _static_ik_solver(n: int) -> ca.Function:
@@ -129,14 +133,16 @@ def static_ik(base: Sequence[float], tip: Sequence[float], delta: float, q_guess
         If IPOPT does not converge or the tip misses ``tip`` by more than 1e-10 m.
     """
     q_guess = np.asarray(q_guess, dtype=float).ravel()
-    solver = _static_ik_solver(q_guess.size)
     par = np.concatenate([np.asarray(base, float), np.asarray(tip, float), [delta]])
-    sol = solver(x0=q_guess, p=par, lbg=0, ubg=0)
+    with _IK_LOCK:
+        solver = _static_ik_solver(q_guess.size)
+        sol = solver(x0=q_guess, p=par, lbg=0, ubg=0)
+        stats = solver.stats()
     q = np.asarray(sol["x"]).ravel()
     miss = float(np.max(np.abs(np.asarray(sol["g"]).ravel())))
-    if not solver.stats()["success"] or miss > 1e-10:
+    if not stats["success"] or miss > 1e-10:
         raise LayoutError(f"static IK: no posture puts the tip at {list(tip)} m from base {list(base)} m "
-                          f"(solver: {solver.stats()['return_status']}, tip miss {miss:.3g} m)")
+                          f"(solver: {stats['return_status']}, tip miss {miss:.3g} m)")
     return q
 
 

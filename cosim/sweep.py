@@ -2,10 +2,8 @@
 
 ``tentacle-cosim sweep`` runs the closed-loop scenario once per point of a
 parameter grid (or of a Monte Carlo sample) and tabulates the metrics of each
-run. Dask is the engine: by default an embedded local cluster of worker
-*processes* on this machine's cores (one thread each: CasADi and fmpy are not
-thread-safe enough to share a process), or an existing cluster given by its
-scheduler address.
+run. Dask is the engine: by default an embedded local cluster of one worker
+per core, or an existing cluster given by its scheduler address.
 
 Points
 ------
@@ -44,11 +42,20 @@ warm. Each run executes the scenario's ``controller.type`` only
 (``controller.compare_conventional`` is ignored: sweep ``controller.type`` to
 compare).
 
-The local cluster's worker processes are forked from a server process that
-has imported the toolchain (:mod:`cosim.worker_server`; ``tentacle-cosim
-sweep`` starts it before planning, so its imports overlap the plan), not
-spawned as new interpreters that each import it again; where the platform
-has no fork server, they are spawned.
+The local cluster's workers (``--local-workers``) are threads of the sweep's
+own process when the first point's loop runs in C (``auto``, the default):
+that loop releases the GIL, so the threads run their points in parallel, and
+the cluster starts in well under 0.1 s instead of the 0.7-1.2 s of starting
+processes (measured on 2 cores, where that start-up took as much CPU as an
+8-point sweep). What a thread must not share with another is taken one at a
+time (:mod:`cosim.sweep_worker`), and the generated solvers keep their memory
+per thread (:func:`controllers.compiled.thread_local_statics`). Otherwise, or
+with ``--local-workers processes``, the workers are processes forked from a
+server process that has imported the toolchain (:mod:`cosim.worker_server`;
+``tentacle-cosim sweep --local-workers processes`` starts it before planning,
+so its imports overlap the plan), not spawned as new interpreters that each
+import it again; where the platform has no fork server, they are spawned. A
+process isolates its runs: a run that crashes takes only its worker down.
 
 A run ends as ``ok`` (completed), ``diverged`` (started and stopped early: the
 divergence check of ``tentacle-cosim run`` or a plant error during the run) or
@@ -96,6 +103,7 @@ controllers' generated C (compiled once per machine, then reused).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -107,6 +115,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cosim import sweep_worker
 from cosim.progress import status_logger
 from cosim.recorder import write_atomic, write_json
 from cosim.scenario import Scenario
@@ -177,15 +186,21 @@ class SchedulerUnreachable(OSError):
     """The ``--scheduler`` did not answer within the connect timeout."""
 
 
-class _Cluster:
-    """A Dask client on an existing scheduler, or on an embedded local cluster of processes."""
+#: How a local cluster runs its workers: ``auto`` (threads when the first point's loop runs in C), or either.
+LOCAL_WORKERS = ("auto", "threads", "processes")
 
-    def __init__(self, scheduler: str | None, workers: int | None, timeout: float = CONNECT_TIMEOUT_S) -> None:
+
+class _Cluster:
+    """A Dask client on an existing scheduler, or on an embedded local cluster of threads or processes."""
+
+    def __init__(self, scheduler: str | None, workers: int | None, timeout: float = CONNECT_TIMEOUT_S,
+                 kind: str = "processes") -> None:
         import logging
 
         from distributed import Client, LocalCluster
 
         self.cluster = None
+        self.kind = kind
         if scheduler:
             try:
                 self.client = Client(scheduler, timeout=timeout)
@@ -202,38 +217,47 @@ class _Cluster:
         else:
             import dask
 
-            from cosim import worker_server
-
             n = workers or os.cpu_count() or 1
-            environ = worker_environment()
-            # Workers forked from a server that has imported the toolchain (cosim.worker_server): 0.15-0.2 s
-            # of CPU each instead of about 1 s for a spawned interpreter's imports (measured).
-            method = worker_server.start(environ)
             # No statistical profiler in the workers: it samples the running task's stack every 10 ms,
             # which slows a pure-Python loop like ours (measured 10-30 % of a run's CPU time).
             # And fewer wake-ups of a worker's event loop while a run holds the GIL: its tick (20 ms), memory
             # monitor (100 ms) and system monitor (500 ms) each take the GIL from the run; at 1-2 s an 8-point
             # sweep on 2 workers took 5-7 % less time (measured; the memory limit is then enforced within 2 s).
-            # The worker processes start with SIGINT ignored (see worker_server.sigint_ignored).
-            with dask.config.set({"distributed.worker.profile.enabled": False,
-                                  "distributed.worker.multiprocessing-method": method,
-                                  "distributed.admin.tick.interval": "1s",
-                                  "distributed.worker.memory.monitor-interval": "2s",
-                                  "distributed.admin.system-monitor.interval": "2s",
-                                  "distributed.nanny.pre-spawn-environ": environ}), \
-                    worker_server.sigint_ignored(), \
-                    warnings.catch_warnings():
+            settings: dict[str, Any] = {"distributed.worker.profile.enabled": False,
+                                        "distributed.admin.tick.interval": "1s",
+                                        "distributed.worker.memory.monitor-interval": "2s",
+                                        "distributed.admin.system-monitor.interval": "2s"}
+            options: dict[str, Any] = {"n_workers": n, "threads_per_worker": 1, "dashboard_address": None,
+                                       "silence_logs": logging.ERROR}
+            if kind == "threads":
+                # Workers in this process: no process to start, nothing to import again (0.05-0.1 s instead of
+                # 0.7-1.2 s of start-up, measured). No memory limit: a thread cannot be restarted.
+                sweep_worker.allow_thread_runs()
+                options.update(processes=False, memory_limit=0)
+                context = contextlib.nullcontext()
+                self.label = f"local cluster of {n} worker threads"
+            else:
+                from cosim import worker_server
+
+                environ = worker_environment()
+                # Workers forked from a server that has imported the toolchain (cosim.worker_server): 0.15-0.2 s
+                # of CPU each instead of about 1 s for a spawned interpreter's imports (measured).
+                settings.update({"distributed.worker.multiprocessing-method": worker_server.start(environ),
+                                 "distributed.nanny.pre-spawn-environ": environ})
+                options.update(processes=True, host="127.0.0.1")
+                # The worker processes start with SIGINT ignored (see worker_server.sigint_ignored).
+                context = worker_server.sigint_ignored()
+                self.label = f"local cluster of {n} worker processes"
+            with dask.config.set(settings), context, warnings.catch_warnings():
                 # The in-process scheduler's HTTP server falls back to another port when 8787 is taken
                 # (another cluster on this machine) and warns; the sweep does not use that server.
                 warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                            dashboard_address=None, silence_logs=logging.ERROR)
+                self.cluster = LocalCluster(**options)
             try:
                 self.client = Client(self.cluster)
             except BaseException:
                 self.cluster.close()
                 raise
-            self.label = f"local cluster of {n} worker processes"
         # Import the toolchain in the workers now, not in their first run (part of the start-up);
         # a worker without it installed is an error here, before anything runs.
         try:
@@ -246,12 +270,26 @@ class _Cluster:
             self.close()
             raise
 
+    def prime(self, task: dict[str, Any], fmu_data: bytes) -> None:
+        """Assemble ``task``'s loop on every worker, in the thread that runs its tasks (part of the start-up)."""
+        token = uuid.uuid4().hex[:8]
+        futures = [self.client.submit(prime_worker, task, fmu_data, workers=[address], allow_other_workers=False,
+                                      pure=False, key=f"tentacle-prime-{i}-{token}")
+                   for i, address in enumerate(self.client.scheduler_info()["workers"])]
+        self.client.gather(futures)
+
     def close(self) -> None:
+        if self.kind == "threads":
+            sweep_worker.cancel_thread_runs()  # a run still going on a thread ends within a chunk
         try:
             self.client.close()
         finally:
-            if self.cluster is not None:
-                self.cluster.close()
+            try:
+                if self.cluster is not None:
+                    self.cluster.close()  # waits for the worker threads' tasks
+            finally:
+                if self.kind == "threads":
+                    sweep_worker.allow_thread_runs()
 
 
 #: One BLAS/OpenMP thread per worker process (a worker runs one task at a time): Dask's own defaults.
@@ -275,15 +313,19 @@ def worker_environment() -> dict[str, str]:
     return {k: str(v) for k, v in {**_THREAD_CAPS, **configured}.items() if k != "MALLOC_TRIM_THRESHOLD_"}
 
 
-def _warm_up(point: Point, plant: Plant) -> None:
-    """Assemble one point in the client: the controllers' C is then in the build cache for local workers."""
+def _warm_up(point: Point, plant: Plant) -> bool:
+    """Assemble one point in the client: the controllers' C is then in the build cache for local workers.
+
+    Returns whether the point's loop runs in C (every block offers a native step).
+    """
     from cosim.run import assemble
 
     try:
         asm = assemble(point.scenario, fmu_path=plant.path)
     except (ValueError, TypeError, RuntimeError):
-        return  # the point fails on its worker too, and is recorded there
+        return False  # the point fails on its worker too, and is recorded there
     asm.master.plant.close()
+    return sweep_worker.runs_in_c(asm)
 
 
 def _save_kept(out: Path, row: dict[str, Any], scn: Scenario) -> None:
@@ -299,7 +341,7 @@ def _save_kept(out: Path, row: dict[str, Any], scn: Scenario) -> None:
 def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, workers: int | None = None,
               retries: int = 2, keep_runs: bool = False, show_progress: bool = True, figure: bool = True,
               on_result: Callable[[dict[str, Any]], None] | None = None,
-              connect_timeout: float = CONNECT_TIMEOUT_S) -> SweepReport:
+              connect_timeout: float = CONNECT_TIMEOUT_S, local_workers: str = "auto") -> SweepReport:
     """Run the points of ``plan`` not finished yet in ``out`` and write the results there.
 
     Parameters
@@ -327,6 +369,12 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
         Called with each new row (in the client) after it is written.
     connect_timeout : float
         Seconds to wait for the scheduler (and for ``workers`` workers).
+    local_workers : {"auto", "threads", "processes"}
+        Local cluster: workers as threads of this process (the master's loop in
+        C releases the GIL; start-up in well under 0.1 s), as processes (a
+        crash or a leak stays in its worker, which the nanny restarts; the
+        Python loop of a block without a native step runs in parallel), or
+        ``"auto"``: threads when the first point's loop runs in C.
 
     Returns
     -------
@@ -350,22 +398,29 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
     for i, r in enumerate(extra):
         rows[r["point"]] = {**r, "run": len(plan.points) + i}
 
+    if local_workers not in LOCAL_WORKERS:
+        raise SweepError(f"local_workers: expected one of {', '.join(LOCAL_WORKERS)}, got {local_workers!r}")
     started = time.perf_counter()
     startup = shutdown = 0.0
     label = "none: every point finished before"
     cluster = None
     if pending:  # the cluster first: a scheduler that cannot be reached writes nothing
-        n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
+        first = pending[0]
+        kind = local_workers
         if scheduler:
             _log.info("sweep: connecting to %s (timeout %g s) ...", scheduler, connect_timeout)
-        cluster = _Cluster(scheduler, n_local, connect_timeout)
+            kind = "remote"
+        else:  # the build cache warm for the local workers, and whether the loop runs in C, before they start
+            in_c = _warm_up(first, plan.plants[first.plant])
+            if kind == "auto":
+                kind = "threads" if in_c else "processes"
+        n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
+        cluster = _Cluster(scheduler, n_local, connect_timeout, kind)
         label = cluster.label
         try:
-            _warm_up(pending[0], plan.plants[pending[0].plant])  # before any run is submitted
             # Every worker assembles the loop of the first point now (imports, IK start, compiled C loaded,
             # FMU instantiated): part of the start-up; points that differ in plant parameters only reuse it.
-            first = pending[0]
-            cluster.client.run(prime_worker, point_task(plan, first), plan.plants[first.plant].data)
+            cluster.prime(point_task(plan, first), plan.plants[first.plant].data)
         except BaseException:
             cluster.close()
             raise
@@ -483,7 +538,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise SweepError("--scheduler: expected an address like tcp://host:8786")
     from cosim.run import verify_build_cache
 
-    if args.scheduler is None:  # the local workers' fork server imports the toolchain while the plan is made
+    if args.scheduler is None and args.local_workers == "processes":
+        # the local workers' fork server imports the toolchain while the plan is made
         from cosim import worker_server
 
         worker_server.start(worker_environment())
@@ -493,7 +549,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         report = run_sweep(plan, args.out, scheduler=args.scheduler, workers=args.workers, retries=args.retries,
                            keep_runs=args.keep_runs, show_progress=not args.quiet, figure=not args.no_figure,
-                           connect_timeout=args.connect_timeout)
+                           connect_timeout=args.connect_timeout, local_workers=args.local_workers)
     except KeyboardInterrupt:
         print(f"tentacle-cosim sweep: interrupted; finished runs are in {args.out}/{TABLE}", file=sys.stderr)
         return 130
@@ -553,8 +609,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--max-points", type=int_option("--max-points", 1), default=MAX_POINTS, metavar="N",
                    help=f"refuse a sweep of more than N points (default {MAX_POINTS})")
     s.add_argument("--workers", type=int_option("--workers", 1), metavar="N",
-                   help="local cluster: worker processes (default: the CPU count); with --scheduler: wait "
+                   help="local cluster: workers (default: the CPU count); with --scheduler: wait "
                         "for N workers")
+    s.add_argument("--local-workers", choices=LOCAL_WORKERS, default="auto",
+                   help="local cluster: workers as threads of this process (the loop in C runs them in "
+                        "parallel; starts in well under 0.1 s) or as processes (a crashing run takes only its "
+                        "worker down; blocks without a native step run in parallel); auto (default): threads "
+                        "when the first point's loop runs in C")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario value for every point, e.g. --set simulation.stop=5 (repeatable)")
     s.add_argument("--out", required=True, help="output directory; re-running with it skips finished runs")

@@ -3,6 +3,14 @@
 The functions here are submitted to the Dask workers by reference (module
 path), and :mod:`cosim.worker_server` imports this module in the server the
 local workers are forked from.
+
+A worker is a process or, in a local cluster of threads, one thread of the
+sweep's own process: each keeps the loop of its thread (:func:`worker_loop`).
+The master's loop in C releases the GIL, so threads run their points in
+parallel; what is not safe to share runs one thread at a time: assembling a
+loop (CasADi builds expressions, a user's module is imported) and a run whose
+loop has a block without a native step (its Python ``step`` may call a CasADi
+solver, IPOPT's linear solver keeps global state, or be a user's code).
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ import json
 import os
 import socket
 import tempfile
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -64,8 +73,35 @@ def point_task(plan: SweepPlan, p: Point) -> dict[str, Any]:
             "source": p.scenario.source, "fmu_sha256": p.plant, "fmu_name": plan.plants[p.plant].path.name}
 
 
-#: This process's assembled loop: (key, assembly); see :func:`worker_loop`.
-_WORKER_LOOP: list[tuple[str, Any]] = []
+#: Each thread's assembled loop, ``.kept = (key, assembly)``; see :func:`worker_loop`.
+_WORKER_LOOP = threading.local()
+#: Held while a loop is assembled and while a run without the master's loop in C runs (see the module's doc).
+_EXCLUSIVE = threading.Lock()
+#: Set by the client of a local cluster of threads when the sweep stops: the threads' runs end at their next
+#: chunk (a thread cannot be killed as a process can).
+_CANCELLED = threading.Event()
+
+
+class _Cancel:
+    """The ``stop`` of :func:`cosim.run.run_assembly` for a run on a thread: it ends when the sweep is cancelled."""
+
+    signame: str | None = None
+
+    def check(self) -> str | None:
+        if _CANCELLED.is_set():
+            self.signame = "cancel"
+            return "the sweep was cancelled"
+        return None
+
+
+def cancel_thread_runs() -> None:
+    """End the runs of this process's worker threads within a chunk (the sweep is stopping)."""
+    _CANCELLED.set()
+
+
+def allow_thread_runs() -> None:
+    """Let this process's worker threads run (a new sweep)."""
+    _CANCELLED.clear()
 
 
 def _loop_key(scn: Scenario, path: Path) -> str:
@@ -87,12 +123,21 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     from cosim.run import assemble, with_plant_parameters
 
     key = _loop_key(scn, path)
-    if _WORKER_LOOP and _WORKER_LOOP[0][0] == key:
-        return with_plant_parameters(_WORKER_LOOP[0][1], scn)
-    _WORKER_LOOP.clear()  # the old loop goes before the new one is built (its plant holds a library)
-    asm = assemble(scn, fmu_path=path)
-    _WORKER_LOOP.append((key, asm))
+    kept = getattr(_WORKER_LOOP, "kept", None)
+    if kept is not None and kept[0] == key:
+        return with_plant_parameters(kept[1], scn)
+    _WORKER_LOOP.kept = None  # the old loop goes before the new one is built (its plant holds a library)
+    with _EXCLUSIVE:
+        asm = assemble(scn, fmu_path=path)
+    _WORKER_LOOP.kept = (key, asm)
     return asm
+
+
+def runs_in_c(asm: Any) -> bool:
+    """Whether every block of ``asm`` offers a native step (then its run holds no lock)."""
+    from cosim.native_loop import offered_step
+
+    return all(offered_step(b) is not None for b in asm.master.blocks.values())
 
 
 def prime_worker(task: Mapping[str, Any], fmu_data: bytes) -> None:
@@ -116,8 +161,8 @@ def _local_scenario(task: Mapping[str, Any], fmu_data: bytes) -> tuple[Scenario,
 
 
 def release_worker_loop() -> None:
-    """Drop this process's kept loop (the next point builds a new one)."""
-    _WORKER_LOOP.clear()
+    """Drop this thread's kept loop (the next point builds a new one)."""
+    _WORKER_LOOP.kept = None
 
 
 def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> dict[str, Any]:
@@ -151,12 +196,17 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
     from cosim.run import metric_spec, run_assembly
 
     row: dict[str, Any] = {"run": task["run"], "point": task["point"], **task["values"],
-                           "worker": f"{socket.gethostname()}:{os.getpid()}", "error": ""}
+                           "worker": worker_label(), "error": ""}
     row.update(dict.fromkeys(METRICS))
     scn, path = _local_scenario(task, fmu_data)
     try:
         asm = worker_loop(scn, path)
-        result = run_assembly(asm, scn, f"run {task['run']}", show_progress=False)
+        label, stop = f"run {task['run']}", _Cancel()
+        if runs_in_c(asm):
+            result = run_assembly(asm, scn, label, show_progress=False, stop=stop)
+        else:
+            with _EXCLUSIVE:
+                result = run_assembly(asm, scn, label, show_progress=False, stop=stop)
     except (OSError, MemoryError):
         raise
     except Exception as exc:  # noqa: BLE001 - a failing point is a result of the sweep, not a crash of it
@@ -176,6 +226,21 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
         row["_result"] = result
         row["_meta"] = asm.meta
     return row
+
+
+def worker_label() -> str:
+    """``host:pid`` of this worker process, ``host:pid/thread N`` for a thread of a local cluster of threads."""
+    label = f"{socket.gethostname()}:{os.getpid()}"
+    thread = threading.current_thread()
+    if thread is threading.main_thread():
+        return label
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):  # not in a Dask task
+        return label
+    return f"{label}/thread {worker.name}" if str(worker.address).startswith("inproc://") else label
 
 
 def import_toolchain() -> None:

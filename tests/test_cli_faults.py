@@ -449,10 +449,12 @@ def test_unreachable_scheduler_says_connecting_and_fails_within_the_timeout(tmp_
 
 
 @pytest.mark.slow
-def test_interrupted_sweep_prints_one_line_and_resumes(tmp_path):
+@pytest.mark.parametrize("local_workers", ["threads", "processes"])
+def test_interrupted_sweep_prints_one_line_and_resumes(tmp_path, local_workers):
     out = tmp_path / "s"
     args = ["sweep", "--grid", "object.m=0.8:1.4:4", "--set", "simulation.stop=6", "--set",
-            "controller.compare_conventional=false", "--workers", "2", "--out", str(out), "--no-figure"]
+            "controller.compare_conventional=false", "--workers", "2", "--local-workers", local_workers,
+            "--out", str(out), "--no-figure"]
     run = Running(*args, group=True)
     run.wait_for("sweep 1/4")
     os.killpg(run.proc.pid, signal.SIGINT)  # as Ctrl-C does: the whole process group, workers included
@@ -485,7 +487,8 @@ def _session_processes(sid: int) -> list[int]:
 def test_a_killed_sweep_leaves_no_worker_or_fork_server_behind(tmp_path):
     """SIGKILL gives the CLI no chance to close its cluster: the workers and their fork server end on their own."""
     args = ["sweep", "--grid", "object.m=0.8:1.4:4", "--set", "simulation.stop=6", "--set",
-            "controller.compare_conventional=false", "--workers", "2", "--out", str(tmp_path / "s"), "--no-figure"]
+            "controller.compare_conventional=false", "--workers", "2", "--local-workers", "processes",
+            "--out", str(tmp_path / "s"), "--no-figure"]
     run = Running(*args, group=True)  # a session of its own: every process it starts is in it
     run.wait_for("sweep 1/4")
     assert len(_session_processes(run.proc.pid)) >= 4  # the CLI, the fork server, two workers (and helpers)

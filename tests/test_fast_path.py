@@ -244,16 +244,16 @@ def test_a_sweep_worker_reuses_its_loop_and_gets_the_rows_of_fresh_loops():
 
     def row(p, fresh: bool) -> dict:
         if fresh:
-            sweep_worker._WORKER_LOOP.clear()
+            sweep_worker.release_worker_loop()
         out = sweep_worker.run_point(sweep_worker.point_task(plan, p), fmu)
         assert out["status"] == "ok", out["error"]
         return {k: v for k, v in out.items() if k not in ("wall_time_s", "real_time_factor")}
 
     light, heavy = plan.points
     fresh = [row(light, True), row(heavy, True)]
-    loop = sweep_worker._WORKER_LOOP[0][1].master
+    loop = sweep_worker._WORKER_LOOP.kept[1].master
     reused = [row(light, False), row(heavy, False), row(light, False)]
-    assert sweep_worker._WORKER_LOOP[0][1].master is loop  # one loop for the three runs
+    assert sweep_worker._WORKER_LOOP.kept[1].master is loop  # one loop for the three runs
     assert reused == [fresh[0], fresh[1], fresh[0]]
     assert fresh[0]["max_error_m"] != fresh[1]["max_error_m"]  # the mass reached the plant
-    sweep_worker._WORKER_LOOP.clear()
+    sweep_worker.release_worker_loop()

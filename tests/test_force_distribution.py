@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -432,6 +433,32 @@ def test_warm_start_does_not_change_results(paper_quadratic, demands):
         assert s_cold is s_warm
         if s_cold is Status.OPTIMAL:
             assert np.max(np.abs(f_cold - f_warm)) <= 1e-9
+
+
+def test_blocks_in_two_threads_solve_as_in_one(paper_quadratic, demands):
+    """Each thread has the generated SQP's memory pool (controllers.compiled.thread_local_statics).
+
+    A shared pool made a call that found it taken by the other thread fail
+    (status 1, at once in a local sweep of threads).
+    """
+    feasible, infeasible = demands
+    sequence = (feasible[:150] + infeasible[:30]) * 4
+
+    def solve_all(block: ForceDistribution) -> list[tuple[np.ndarray, Status]]:
+        block.reset()
+        return [(np.array(f), s) for f, s in (block.solve(phi, acc, mass=mass) for phi, acc, mass, _ in sequence)]
+
+    blocks = [ForceDistribution(paper_quadratic) for _ in range(2)]
+    expected = solve_all(blocks[0])
+    got: list[list[tuple[np.ndarray, Status]]] = [[], []]
+    threads = [threading.Thread(target=lambda i=i: got[i].extend(solve_all(blocks[i]))) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for results in got:
+        assert [s for _, s in results] == [s for _, s in expected]
+        assert all(np.array_equal(f, e) for (f, _), (e, _) in zip(results, expected, strict=True))
 
 
 def test_warm_start_from_a_degenerate_optimum():

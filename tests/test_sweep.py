@@ -8,20 +8,22 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from cosim import cli
+from cosim import cli, sweep_worker
 from cosim.scenario import ScenarioError
 from cosim.sweep import run_sweep
 from cosim.sweep_plan import SweepError, expand, parse_grid, plan_sweep, target_of
 from cosim.sweep_table import DEFINITION, TABLE, columns, read_table, write_table
-from cosim.sweep_worker import run_point
+from cosim.sweep_worker import point_task, release_worker_loop, run_point
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["simulation.stop=0.3", "controller.compare_conventional=false"]
@@ -243,12 +245,13 @@ def test_figure_of_a_sample_over_a_categorical_first_key(tmp_path):
 
 
 @pytest.mark.slow
-def test_local_default_cluster_records_failed_runs_and_keeps_going(tmp_path):
-    """The embedded local cluster (two processes); a point out of reach fails, the others run."""
+@pytest.mark.parametrize("local_workers", ["auto", "processes"])
+def test_local_default_cluster_records_failed_runs_and_keeps_going(tmp_path, local_workers):
+    """The embedded local cluster (two threads by default, or processes); a point out of reach fails, the others run."""
     out = tmp_path / "sweep"
     # paper-table3 plans from Table 3, so a = 0.3 m passes the plan and fails in the run (out of reach).
     proc = _sweep_cli("paper-table3", "--grid", "object.m=0.8:1.4:2", "--grid", "trajectory.a=0.03,0.3",
-                      "--workers", "2",
+                      "--workers", "2", "--local-workers", local_workers,
                       "--keep-runs", "--out", str(out), *(x for s in SHORT for x in ("--set", s)))
     assert proc.returncode == 1, proc.stderr  # some runs failed
     header, rows = read_table(out)
@@ -261,17 +264,74 @@ def test_local_default_cluster_records_failed_runs_and_keeps_going(tmp_path):
             assert r["max_abs_force_N"] > 0 and r["simulated_time_s"] == pytest.approx(0.3)
             assert r["rms_error_cycle2_m"] is None  # 0.3 s covers no cycle
             assert json.loads((out / "runs" / r["point"] / "summary.json").read_text())["completed"]
-    # Run in worker processes, which the sweep shut down when it was done.
-    for pid in {int(r["worker"].rsplit(":", 1)[1]) for r in rows if r["status"] == "ok"}:
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    definition = json.loads((out / DEFINITION).read_text())
+    if local_workers == "auto":  # the loop runs in C: two threads of the command's process ran the points
+        assert definition["cluster"] == "local cluster of 2 worker threads"
+        labels = {r["worker"] for r in rows}
+        assert len({label.split("/")[0] for label in labels}) == 1
+        assert {label.split("/")[1] for label in labels} <= {"thread 0", "thread 1"}
+    else:  # run in worker processes, which the sweep shut down when it was done
+        assert definition["cluster"] == "local cluster of 2 worker processes"
+        for pid in {int(r["worker"].rsplit(":", 1)[1]) for r in rows if r["status"] == "ok"}:
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
     units = json.loads((out / "sweep.units.json").read_text())
     assert units["object.m"] == "kg" and units["trajectory.a"] == "m" and units["rms_error_cycle2_m"] == "m"
-    definition = json.loads((out / DEFINITION).read_text())
     assert definition["status"] == "complete" and definition["counts"] == {"ok": 2, "diverged": 0, "failed": 2}
-    assert "local cluster of 2" in definition["cluster"]
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
     assert "out of reach" in proc.stderr and "4 points: 2 ok" in proc.stdout
+
+
+_TIMING = ("wall_time_s", "real_time_factor", "worker")
+
+
+def _sequential_rows(plan) -> list[dict]:
+    """The rows of ``plan``'s points run one after another in this thread."""
+    release_worker_loop()
+    try:
+        return [run_point(point_task(plan, p), plan.plants[p.plant].data) for p in plan.points]
+    finally:
+        release_worker_loop()
+
+
+@pytest.mark.parametrize("method", ["compiled", "ipopt"])
+def test_worker_threads_give_the_rows_of_runs_one_after_another(tmp_path, method):
+    """Threads of this process run the points (compiled: the loop in C; ipopt: one at a time, in Python).
+
+    ``auto`` takes threads for the loop in C and processes for a block without a native step.
+    """
+    sets = [*SHORT, f"force_distribution.method={method}"] + (["simulation.stop=0.05"] if method == "ipopt" else [])
+    plan = plan_sweep(None, ["object.m=0.8:1.4:4"], sets)
+    report = run_sweep(plan, tmp_path / "threads", workers=2, local_workers="threads", show_progress=False,
+                       figure=False)
+    assert report.cluster == "local cluster of 2 worker threads" and report.counts["ok"] == 4
+    expected = _sequential_rows(plan)
+    assert [{k: v for k, v in r.items() if k not in _TIMING} for r in report.rows] == \
+        [{k: v for k, v in r.items() if k not in _TIMING} for r in expected]
+    assert {r["worker"].split("/")[0] for r in report.rows} == {f"{os.uname().nodename}:{os.getpid()}"}
+    if method == "ipopt":
+        auto = run_sweep(plan, tmp_path / "auto", workers=2, show_progress=False, figure=False)
+        assert auto.cluster == "local cluster of 2 worker processes" and auto.counts["ok"] == 4
+
+
+def test_a_run_on_a_worker_thread_ends_when_the_sweep_is_cancelled():
+    """A thread cannot be killed: the client's cancel ends its run at the end of a chunk of the loop in C."""
+    plan = plan_sweep(None, ["object.m=1.0"], ["controller.compare_conventional=false", "simulation.stop=60"])
+    p = plan.points[0]
+    rows: list[dict] = []
+    worker = threading.Thread(target=lambda: rows.append(run_point(point_task(plan, p), plan.plants[p.plant].data)))
+    sweep_worker.allow_thread_runs()
+    try:
+        worker.start()
+        time.sleep(1.0)
+        sweep_worker.cancel_thread_runs()
+        worker.join(timeout=10)
+    finally:
+        sweep_worker.allow_thread_runs()
+        release_worker_loop()
+    assert not worker.is_alive()
+    assert re.fullmatch(r"stopped at t = [0-9.]+ s: the sweep was cancelled", rows[0]["error"])
+    assert 0 < rows[0]["simulated_time_s"] < 60
 
 
 def test_existing_scheduler_runs_the_sweep_on_its_workers(tmp_path, dask_cluster):
