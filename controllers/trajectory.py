@@ -724,7 +724,7 @@ def _build_ik_functions(n_arms: int, n_seg: int, substeps: int) -> IKFunctions:
             "ik_step", [t, q, p],
             [ca.densify(y), q_next, ca.densify(sigma),
              ca.densify(ca.vertcat(ca.sum1(q_next), ca.mmin(sigma)))],
-            names_in, names_out,
+            names_in, names_out, {"cse": True},
         )
     else:
         # MX composition: the generated C calls the SX sub-step ``substeps`` times
