@@ -625,6 +625,12 @@ def _sqp_options(config: ForceDistributionConfig) -> dict[str, Any]:
     return opts
 
 
+#: The compiled solve's sqpmethod without what it does not need: the parameter sensitivities ``lam_p`` (an extra
+#: derivative evaluation at the end; the block uses x, lam_x, lam_g only) and the line search (the problem is a QP:
+#: the full step of the first iteration is the optimum, and the line search accepted it with t = 1 on every
+#: step of the paper run, measured; its candidate evaluation costs a function call per iteration).
+_COMPILED_SQP_OPTIONS: dict[str, Any] = {"calc_lam_p": False, "max_iter_ls": 0}
+
 _IPOPT_OPTIONS: dict[str, Any] = {
     "print_time": False,
     "error_on_fail": False,
@@ -720,7 +726,7 @@ def compiled_solve_function(config: ForceDistributionConfig, problem: _Problem |
     """
     pb = _build_problem(config) if problem is None else problem
     if solver is None:
-        solver = ca.nlpsol("force_sqp", "sqpmethod", pb.nlp, _sqp_options(config))
+        solver = ca.nlpsol("force_sqp", "sqpmethod", pb.nlp, {**_sqp_options(config), **_COMPILED_SQP_OPTIONS})
     nx, ng = pb.n_x, pb.n_g
     z = ca.MX.sym("z", N_PARAMS + 2 * nx + ng)
     p, x0 = z[:N_PARAMS], z[N_PARAMS:N_PARAMS + nx]
