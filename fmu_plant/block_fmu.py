@@ -43,7 +43,7 @@ from fmu_plant.build import (
     platform_folder,
     shared_library_suffix,
 )
-from fmu_plant.cache import HIDDEN_FLAGS, cache_root, compile_shared, content_key, entry_valid, record_entry
+from fmu_plant.cache import cache_root, compile_flags, compile_shared, content_key, entry_valid, record_entry
 from fmu_plant.fmi3 import render_build_description
 from fmu_plant.variables import (
     INPUT,
@@ -333,7 +333,7 @@ def build_block_fmu(kind: str, scenario: object, fmi_version: int = 2, force: bo
         renderer = [resources.files("fmu_plant").joinpath(n).read_text()
                     for n in ("block_fmu.py", "block_models.py", "variables.py", "fmi3.py")]
         key = content_key([version, model.identifier, generated, *sources_c.values(), *renderer,
-                           platform_folder(version), "block-v1", *HIDDEN_FLAGS, *STRICT_FLAGS])
+                           platform_folder(version), "block-v1", *compile_flags(hidden=True), *STRICT_FLAGS])
         table = block_variable_table(model)
         guid = "{" + str(uuid.UUID(key.ljust(32, "0")[:32])) + "}"
         data_h, data_c = render_block_data(model, table, guid, sizes)

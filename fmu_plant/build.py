@@ -25,9 +25,9 @@ from pathlib import Path
 import casadi as ca
 
 from fmu_plant.cache import (
-    HIDDEN_FLAGS,
     BuildError,
     cache_root,
+    compile_flags,
     compile_shared,
     compiler,
     content_key,
@@ -295,7 +295,7 @@ def build_fmu(
                     for name in ("build.py", "variables.py", "fmi3.py")]
         key = content_key([fmi_version, repr(spec), generated, *wrapper.values(), *renderer,
                            platform_folder(fmi_version), "build-v2",
-                           *HIDDEN_FLAGS, *STRICT_FLAGS, *extra_flags])
+                           *compile_flags(hidden=True, extra_flags=extra_flags), *STRICT_FLAGS])
         guid = "{" + str(uuid.UUID(key.ljust(32, "0")[:32])) + "}"
         table = variable_table(model)
         data_h, data_c = render_model_data(model, table, guid, sizes)
@@ -342,8 +342,9 @@ def recipe_key(spec: ModelSpec, fmi_version: str, extra_flags: tuple[str, ...] =
     import fmpy
     import numpy
 
-    parts = ["plant-recipe-v1", fmi_version, repr(spec), platform_folder(fmi_version), *HIDDEN_FLAGS,
-             *STRICT_FLAGS, *extra_flags, ca.__version__, numpy.__version__, fmpy.__version__]
+    parts = ["plant-recipe-v1", fmi_version, repr(spec), platform_folder(fmi_version),
+             *compile_flags(hidden=True, extra_flags=extra_flags), *STRICT_FLAGS, ca.__version__,
+             numpy.__version__, fmpy.__version__]
     return content_key(parts + package_files(Path(__file__).resolve().parent))
 
 
