@@ -137,6 +137,11 @@ class Master:
         Where the communication loop runs: in C when every block offers a
         native step (``"auto"``; ``"native"`` insists and says why it cannot),
         or in Python.
+    chunk_steps : int
+        The loop in C returns to Python (the check's Python part, a stop
+        request, Ctrl-C) at least every this many steps (default
+        :data:`cosim.native_loop.CHUNK_STEPS`). More steps per return hold
+        the GIL less often: a sweep's worker threads use more.
     """
 
     plant: FmuBlock
@@ -146,12 +151,14 @@ class Master:
     ordering: str = "gauss-seidel"
     every: Mapping[str, int] = field(default_factory=dict)
     loop: str = "auto"
+    chunk_steps: int = native_loop.CHUNK_STEPS
 
     def __post_init__(self) -> None:
         if self.ordering not in ORDERINGS:
             raise WiringError(f"ordering: expected one of {ORDERINGS}, got {self.ordering!r}")
         if self.loop not in LOOPS:
             raise WiringError(f"loop: expected one of {LOOPS}, got {self.loop!r}")
+        self._check_chunk_steps()
         if not (np.isfinite(self.step) and self.step > 0):
             raise WiringError(f"step: expected a positive communication step, got {self.step!r}")
         self.connections = list(self.connections)
@@ -270,6 +277,7 @@ class Master:
         ``time_parts`` (native loop) records the seconds of each part in
         :attr:`RunResult.part_seconds`. The plant is closed on every path.
         """
+        self._check_chunk_steps()  # an attribute: it may have been set since
         n_steps = int(round((stop_time - start_time) / self.step))
         if n_steps < 1:
             raise WiringError(f"stop_time: expected > start_time + step, got {stop_time!r}")
@@ -304,14 +312,14 @@ class Master:
             if direct:
                 plant.output_into(bus[out_lo:out_hi])
             plant.initialize(start_time)
-            report_every = max(1, n_steps // 100)
+            report_every = max(1, n_steps // 100) if progress is not None else n_steps + 1
             if natives is not None:
                 native = native_loop.NativeLoop(
                     bus, data, start_time, h,
                     [(n, natives[n], self._in_cols[n], self._cols[n]) for n in self._order],
                     plant.native_plant(h), plant_cols, self._cols[plant.name],
                     getattr(check, "native", None), time_parts)
-                message, completed = native.drive(n_steps, report_every, check, progress)
+                message, completed = native.drive(n_steps, report_every, check, progress, self.chunk_steps)
             else:
                 for k in range(n_steps + 1):
                     t = start_time + k * h
@@ -355,6 +363,10 @@ class Master:
         wall = time.perf_counter() - started
         return RunResult(names, self.signal_units(), data[:n_rows], completed, message, wall, max(n_rows - 1, 0),
                          "python" if native is None else "native", None if native is None else native.parts())
+
+    def _check_chunk_steps(self) -> None:
+        if isinstance(self.chunk_steps, bool) or not isinstance(self.chunk_steps, int) or self.chunk_steps < 1:
+            raise WiringError(f"chunk_steps: expected an integer >= 1, got {self.chunk_steps!r}")
 
     def _native_steps(self, every_step: bool, check: object) -> dict[str, Any] | None:
         """The blocks' native steps when this run's loop runs in C (``None``: in Python)."""

@@ -227,10 +227,11 @@ class NativeLoop:
                 step.sync()
 
     def drive(self, n_steps: int, report_every: int, check: Callable[[int, np.ndarray], str | None] | None,
-              progress: Callable[[float], None] | None) -> tuple[str, bool]:
+              progress: Callable[[float], None] | None, chunk_steps: int = CHUNK_STEPS) -> tuple[str, bool]:
         """Run iterations 0 .. ``n_steps`` (as :meth:`cosim.master.Master.run` does); returns (message, completed).
 
-        Raises what a block or the plant raises; :attr:`k` and :attr:`rows` then say where.
+        Returns to Python at least every ``chunk_steps`` steps. Raises what a block
+        or the plant raises; :attr:`k` and :attr:`rows` then say where.
         """
         loop, run, t0, h = self._loop, self._lib.native_run, self._t0, self._h
         pointer = ctypes.byref(loop)
@@ -238,7 +239,7 @@ class NativeLoop:
         try:
             while True:
                 last = k if not resume and k % report_every == 0 else (k // report_every + 1) * report_every
-                last = min(last, n_steps, k + CHUNK_STEPS)
+                last = min(last, n_steps, k + chunk_steps)
                 result = run(pointer, k, last, int(resume))
                 self.k = k = loop.k  # first: what follows may raise (a block's sync, Ctrl-C)
                 self._sync()

@@ -460,7 +460,8 @@ def run_assembly(asm: Assembly, scn: Scenario, label: str, show_progress: bool =
 
         check.native = diverged.native  # a stop request is seen at the end of a chunk in the native loop
 
-    result = asm.master.run(asm.stop, progress=progress, check=check)
+    # No progress callback when nothing is shown: the loop in C then returns to Python only every chunk.
+    result = asm.master.run(asm.stop, progress=progress if progress.enabled else None, check=check)
     if stop is None or stop.signame is None:
         progress.done(result.message)
     else:

@@ -73,6 +73,10 @@ def point_task(plan: SweepPlan, p: Point) -> dict[str, Any]:
             "source": p.scenario.source, "fmu_sha256": p.plant, "fmu_name": plan.plants[p.plant].path.name}
 
 
+#: Steps of a worker's loop in C between its returns to Python (``Master.chunk_steps``): a worker shows no
+#: progress, and each return takes the GIL, for which a thread waits up to the interpreter's switch interval
+#: (5 ms) while another thread runs Python (the metrics of its point); a cancel lands within these steps.
+WORKER_CHUNK_STEPS = 1024
 #: Each thread's assembled loop, ``.kept = (key, assembly)``; see :func:`worker_loop`.
 _WORKER_LOOP = threading.local()
 #: Held while a loop is assembled and while a run without the master's loop in C runs (see the module's doc).
@@ -129,6 +133,7 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     _WORKER_LOOP.kept = None  # the old loop goes before the new one is built (its plant holds a library)
     with _EXCLUSIVE:
         asm = assemble(scn, fmu_path=path)
+    asm.master.chunk_steps = WORKER_CHUNK_STEPS
     _WORKER_LOOP.kept = (key, asm)
     return asm
 

@@ -10,6 +10,8 @@ compares both against a reference loop written plainly.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -172,6 +174,37 @@ def test_a_python_only_condition_stops_the_native_loop_at_the_end_of_its_chunk(p
     # the chunks end at the progress points, every 10 steps of this 1000-step run
     assert len(result.data) == 51 and result.message.startswith("stopped at t = 0.0500 s: asked to stop")
     assert fractions == [(k + 1) / 1000 for k in range(0, 50, 10)]
+
+
+@pytest.mark.parametrize(("chunk_steps", "rows"), [(None, 65), (100, 101), (1, 51)])
+def test_the_native_loop_returns_to_python_every_chunk_steps(plant_fmu, chunk_steps, rows):
+    """Without progress, a Python-only stop lands at the end of the chunk that holds it (32 steps by default)."""
+    scn = load("paper", {"controller": {"compare_conventional": False}})
+    master = assemble(scn, fmu_path=plant_fmu()).master
+    if chunk_steps is not None:
+        master.chunk_steps = chunk_steps
+    seen = []
+
+    def check(k: int, row: np.ndarray) -> str | None:
+        seen.append(k)
+        return "asked to stop" if k >= 50 else None
+
+    check.native = NativeCheck()
+    result = master.run(1.0, check=check)
+    assert result.loop == "native" and len(result.data) == rows
+    step = chunk_steps or native_loop.CHUNK_STEPS
+    assert seen[-1] == rows - 1 and all(0 < b - a <= step for a, b in zip(seen, seen[1:], strict=False))
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.0, True, "32"])
+def test_chunk_steps_must_be_a_positive_integer(plant_fmu, bad):
+    scn = load("paper", {"controller": {"compare_conventional": False}})
+    master = assemble(scn, fmu_path=plant_fmu()).master
+    with pytest.raises(WiringError, match=r"chunk_steps: expected an integer >= 1, got"):
+        dataclasses.replace(master, chunk_steps=bad)
+    master.chunk_steps = bad
+    with pytest.raises(WiringError, match=r"chunk_steps: expected an integer >= 1, got"):
+        master.run(0.1)
 
 
 def test_progress_and_part_times_of_a_native_run(plant_fmu):
