@@ -134,13 +134,24 @@ def cli_sweep(grid: str, sets: list[str], workers: int, local_workers: str) -> t
                    "--grid", grid, *[f"--set={s}" for s in sets], "--workers", str(workers),
                    "--local-workers", local_workers, "--out", tmp, "--no-figure", "--quiet"]
         started = time.perf_counter()
-        proc = subprocess.run(command, capture_output=True, text=True, check=False)
+        proc = subprocess.run(command, capture_output=True, text=True, check=False, env=_command_env())
         wall = time.perf_counter() - started
         if proc.returncode != 0:
             raise RuntimeError(f"tentacle-cosim sweep exited {proc.returncode}: {proc.stderr.strip()[-2000:]}")
         with open(os.path.join(tmp, DEFINITION)) as f:
             definition = json.load(f)
         return wall, definition, read_table(tmp)[1]
+
+
+#: The sweep commands' bytecode cache: a user's command finds the toolchain's bytecode cached (__pycache__);
+#: with PYTHONDONTWRITEBYTECODE set (containers, some CI images) each would compile its modules again.
+_PYCACHE = tempfile.TemporaryDirectory(prefix="bench-sweep-pycache-")
+
+
+def _command_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = _PYCACHE.name
+    return env
 
 
 def main() -> None:
@@ -168,6 +179,7 @@ def main() -> None:
     print(f"  {'':>3} {'available':>9} {'ceiling':>7} {'sequential':>10} {'sweep':>6} {'start-up':>8} {'runs':>5} "
           f"{'shutdown':>8} {'speed-up':>8} {'w/o s-u':>7} {'w/o both':>8} {'command':>7} {'one run':>7} "
           f"{'(worker)':>8}")
+    cli_sweep(grid, sets, args.workers, args.local_workers)  # untimed: fills the commands' bytecode cache
     results = []
     ideal = min(args.workers, os.cpu_count() or 1)
     timing = {"wall_time_s", "real_time_factor"}
