@@ -3,9 +3,10 @@
 :mod:`cosim.figures` draws one figure from saved results; this module plans
 the figures of a run directory (a user's controller without ``e``/``de`` gets
 no phase portraits, a conventional-only run no DSMC portrait, ...) and renders
-them. Matplotlib draws on one core, so a :class:`FigureWorker` of two processes,
-started before the simulations so that their imports are off the critical path,
-renders them: the figures of the main run alone (and the animation) while the
+them. Matplotlib draws on one core, so a :class:`FigureWorker` of two processes
+renders them, forked from a server that imports matplotlib once for both
+(:mod:`cosim.fork_context`), started before the simulations so that its imports
+are off the critical path: the figures of the main run alone (and the animation) while the
 baseline still runs (:func:`start_ready`), the rest once it is saved
 (:func:`render_all`); the caller never imports matplotlib. Without a worker (one
 core, or a caller that does not ask) this process renders them all. Either way
@@ -130,7 +131,10 @@ def _worker_init(parent: int) -> None:
 def _die_with(parent: int) -> None:
     """End this worker when ``parent`` dies (Linux): a killed CLI leaves no worker drawing into a removed run.
 
-    Elsewhere the worker lives until its current figure is done.
+    The kernel kills it when its own parent dies. Forked by a fork server
+    (:mod:`cosim.fork_context`), its parent is that server, which outlives ``parent``
+    while any child of it lives: a thread of this worker waits for ``parent`` to end
+    then, and ends the worker. Elsewhere the worker lives until its current figure is done.
     """
     import ctypes
     import ctypes.util
@@ -140,8 +144,33 @@ def _die_with(parent: int) -> None:
         return
     pr_set_pdeathsig = 1
     ctypes.CDLL(name, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent:  # the parent died before the request took effect
+    if os.getppid() != parent:  # forked by a server, or the parent died before the request took effect
+        _watch(parent)
+
+
+def _watch(parent: int) -> None:
+    """End this process (at once, as SIGKILL would) when the process ``parent`` ends."""
+    import select
+    import threading
+
+    try:
+        handle = os.pidfd_open(parent)
+    except ProcessLookupError:  # ended already
         os._exit(1)
+    except OSError:  # pragma: no cover - a kernel before 5.3: the worker ends when its figure is done
+        return
+
+    def wait() -> None:
+        select.select([handle], [], [])
+        os._exit(1)
+
+    threading.Thread(target=wait, name=f"watch-{parent}", daemon=True).start()
+
+
+#: What the fork server of the figure workers imports: the costly third-party part of what a figure needs
+#: (0.6-0.8 s of CPU, measured), not the toolchain's own modules (see cosim.fork_context).
+SERVER_PRELOAD = ("numpy", "matplotlib", "matplotlib.pyplot", "matplotlib.ticker", "matplotlib.backends.backend_agg",
+                  "PIL.Image", "PIL.PngImagePlugin", "PIL.GifImagePlugin", "concurrent.futures.process")
 
 
 def _ready() -> bool:
@@ -168,10 +197,22 @@ class FigureWorker:
         if not isinstance(processes, int) or processes < 1:
             raise ValueError(f"processes: expected an integer >= 1, got {processes!r}")
         self.processes = processes
-        self._pool = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_worker_init, initargs=(os.getpid(),))
-        for _ in range(processes):  # spawns them all now
-            self._pool.submit(_ready)
+        self._server = None
+        if "forkserver" in multiprocessing.get_all_start_methods():
+            from cosim.fork_context import OwnForkServer
+
+            # The server imports matplotlib once while the caller goes on; the processes are forked from it at
+            # the first submit (asked for before, each would wait here for those imports).
+            self._server = OwnForkServer(SERVER_PRELOAD)
+            self._server.start()
+            context = self._server
+        else:  # pragma: no cover - Windows: spawned, each importing everything, all of them started now
+            context = multiprocessing.get_context("spawn")
+        self._pool = ProcessPoolExecutor(processes, mp_context=context, initializer=_worker_init,
+                                         initargs=(os.getpid(),))
+        if self._server is None:  # pragma: no cover
+            for _ in range(processes):
+                self._pool.submit(_ready)
         self._submitted: list[Future] = []
         self._closed = False
         self._dir: tempfile.TemporaryDirectory | None = None  # the rows of the tables the jobs read
@@ -227,6 +268,8 @@ class FigureWorker:
                 # busy one ignores SIGTERM (the parent decides), so it is killed too.
                 process.kill()
                 process.join()
+            if self._server is not None:
+                self._server.stop()
             if manager is not None:
                 # Python 3.11's exit handler of concurrent.futures wakes every live pool's manager thread
                 # through a pipe that thread closes when it sees the killed processes: ended here first,

@@ -359,7 +359,10 @@ def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
 def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
-    """A CLI killed outright (SIGKILL) leaves no worker drawing into a run directory that is then removed."""
+    """A CLI killed outright (SIGKILL) leaves no worker drawing into a run directory that is then removed.
+
+    Neither an idle worker nor one busy with a figure (here a long sleep), nor their fork server.
+    """
     import os
     import signal
     import subprocess
@@ -367,16 +370,20 @@ def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
 
     script = tmp_path / "parent.py"
     script.write_text("import sys, time\n"
+                      "from concurrent.futures import wait\n"
                       "from cosim.rendering import FigureWorker\n"
                       "if __name__ == '__main__':\n"
                       "    w = FigureWorker(2)\n"
-                      "    print(' '.join(str(p.pid) for p in w._pool._processes.values()), flush=True)\n"
+                      "    wait([w._pool.submit(time.sleep, 0.5) for _ in range(2)])  # both processes started\n"
+                      "    w._pool.submit(time.sleep, 60)  # one of them busy\n"
+                      "    pids = [p.pid for p in w._pool._processes.values()] + [w._server.server_pid]\n"
+                      "    print(' '.join(str(p) for p in pids), flush=True)\n"
                       "    time.sleep(60)\n")
     parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
                               cwd=Path(__file__).resolve().parents[1])
     pids = [int(p) for p in parent.stdout.readline().split()]
-    assert len(pids) == 2
-    time.sleep(1.0)  # the workers are past their initializer
+    assert len(pids) == 3
+    time.sleep(0.5)  # the busy worker is in its sleep
     parent.send_signal(signal.SIGKILL)
     parent.wait(10)
     end = time.monotonic() + 10
@@ -390,4 +397,4 @@ def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
 
     while any(alive(p) for p in pids) and time.monotonic() < end:
         time.sleep(0.1)
-    assert not [p for p in pids if alive(p)], "a figure worker outlived its killed parent"
+    assert not [p for p in pids if alive(p)], "a figure worker or its server outlived its killed parent"

@@ -1,0 +1,118 @@
+"""A multiprocessing context whose processes are forked from a fork server of its own.
+
+:mod:`multiprocessing`'s ``forkserver`` start method forks every process from
+a server process that imported a list of modules first, but it keeps one
+server per process, shared by every user of the method (the sweep's workers
+use it: :mod:`cosim.worker_server`). :class:`OwnForkServer` is the same start
+method with a server of its own: its own list of modules, started and ended
+with its owner, and no effect on that shared server. The figure workers
+(:mod:`cosim.rendering`) use one: matplotlib is imported once, in the server,
+instead of once in each worker (0.6-0.8 s of CPU per worker, measured).
+
+The server is a fresh interpreter (not a fork of its owner) started with the
+owner's environment and working directory. It should preload third-party
+modules only: a child runs with its owner's ``sys.path`` (set after the fork),
+and the toolchain's own modules imported then come from where its owner's do,
+whatever the server's ``sys.path`` would have found.
+
+Import this module only where the method exists (``"forkserver" in
+multiprocessing.get_all_start_methods()``; not on Windows).
+"""
+
+from __future__ import annotations
+
+import io
+import multiprocessing
+import multiprocessing.context
+import os
+import signal
+from collections.abc import Sequence
+from multiprocessing import forkserver, popen_forkserver, reduction, spawn, util
+from multiprocessing.context import set_spawning_popen
+from typing import Any
+
+
+class OwnForkServer(multiprocessing.context.ForkServerContext):
+    """The ``forkserver`` start method with a server of its own that imports ``preload`` first.
+
+    Pass it as ``mp_context`` (e.g. to :class:`concurrent.futures.ProcessPoolExecutor`).
+    :meth:`start` starts the server at once (it imports ``preload`` on its own while
+    the caller goes on; a process asked for meanwhile waits for it); :meth:`stop` ends it.
+    """
+
+    def __init__(self, preload: Sequence[str]) -> None:
+        if isinstance(preload, str) or not all(isinstance(m, str) for m in preload):
+            raise TypeError(f"preload: expected a sequence of module names, got {preload!r}")
+        self._server = forkserver.ForkServer()
+        self._server.set_forkserver_preload(list(preload))
+
+    def Process(self, *args: Any, **kwargs: Any) -> multiprocessing.process.BaseProcess:  # noqa: N802
+        """A process (as ``multiprocessing.Process`` takes) forked from this context's server."""
+        process = _ServerProcess(*args, **kwargs)
+        process._fork_server = self._server
+        return process
+
+    def start(self) -> int:
+        """Start the server unless it runs; its pid."""
+        self._server.ensure_running()
+        return self._server._forkserver_pid
+
+    @property
+    def server_pid(self) -> int | None:
+        """The server's pid, None before :meth:`start` and after :meth:`stop`."""
+        return self._server._forkserver_pid
+
+    def stop(self) -> None:
+        """End the server at once (killed: it may still be importing) and reap it; nothing when not running.
+
+        Its children are not ended: the caller ends them first.
+        """
+        pid = self._server._forkserver_pid
+        if pid is None:
+            return
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self._server._stop()  # closes the pipe the server watches, reaps it, removes its socket
+
+
+class _ServerProcess(multiprocessing.process.BaseProcess):
+    """A process started by its context's own fork server (``_fork_server``, not pickled into the child)."""
+
+    _start_method = "forkserver"
+    _fork_server: Any = None
+
+    @staticmethod
+    def _Popen(process_obj: _ServerProcess) -> _ServerPopen:  # noqa: N802 (multiprocessing's name)
+        return _ServerPopen(process_obj, process_obj._fork_server)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_fork_server", None)
+        return state
+
+
+class _ServerPopen(popen_forkserver.Popen):
+    """``popen_forkserver.Popen`` asking ``server`` for the fork, not the process's one server."""
+
+    def __init__(self, process_obj: _ServerProcess, server: Any) -> None:
+        self._server = server
+        super().__init__(process_obj)
+
+    def _launch(self, process_obj: _ServerProcess) -> None:
+        # What the base class does, but for the server: the child's preparation and its process object go
+        # through a pipe to the forked child, whose pid (then its exit status) the server writes back.
+        data = io.BytesIO()
+        set_spawning_popen(self)
+        try:
+            reduction.dump(spawn.get_preparation_data(process_obj._name), data)
+            reduction.dump(process_obj, data)
+        finally:
+            set_spawning_popen(None)
+        self.sentinel, to_child = self._server.connect_to_new_process(self._fds)
+        kept = os.dup(to_child)  # held until this object goes: the child's sign that its parent lives
+        self.finalizer = util.Finalize(self, util.close_fds, (kept, self.sentinel))
+        with open(to_child, "wb", closefd=True) as f:
+            f.write(data.getbuffer())
+        self.pid = forkserver.read_signed(self.sentinel)
