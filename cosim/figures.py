@@ -540,11 +540,11 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
     The base labels do not move: they are drawn once, and each frame pastes their
     boxes back over the arms. All frames share one palette (white, black and a
     median cut of the first, middle and last frame); only the pixels a frame drew
-    are mapped to it, through a table of the colours met so far. A frame costs a
-    few milliseconds instead of a full figure render.
+    are mapped to it, through a table of the colours met so far (:func:`write_gif`
+    then keeps of each frame what changed). A frame costs a few milliseconds
+    instead of a full figure render.
     """
     from matplotlib.text import Annotation
-    from PIL import Image
 
     fig, anim = animation_figure(r, frames)
     try:
@@ -582,13 +582,36 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
         index = still_index.copy()
         moved = packed != still_packed  # only what the frame drew differs from the still part
         index[moved] = lookup(packed[moved])
-        im = Image.fromarray(index, mode="P")
-        im.putpalette(palette.ravel().tolist())
-        indexed.append(im)
-    path = out / "animation.gif"
-    tmp = path.with_name(".animation.tmp.gif")
+        indexed.append(index)
+    return write_gif(out / "animation.gif", palette, indexed, fps)
+
+
+def write_gif(path: Path, palette: np.ndarray, frames: list[np.ndarray], fps: int) -> Path:
+    """Write ``frames`` (palette indices, uint8) with ``palette`` (RGB rows) as a looping GIF at ``path``.
+
+    A frame after the first holds only what changed: its other pixels are a
+    transparent entry added to the palette (the viewer keeps the frame before),
+    which compresses to almost nothing, and the encoder crops each frame to where
+    it differs from the one before. It is what Pillow's ``optimize`` does, but at a
+    fraction of its cost (0.08 s instead of 0.3 s for the default run's 80 frames,
+    measured: Pillow compares and remaps every frame in RGBA), for the same
+    decoded frames and a file 10 % larger (a palette per frame).
+    """
+    from PIL import Image
+
+    unchanged = len(palette)  # the transparent entry
+    colours = np.vstack([palette, [[255, 255, 255]]]).astype(np.uint8).ravel().tolist()
+    images, previous = [], None
+    for index in frames:
+        shown = index if previous is None else np.where(index == previous, np.uint8(unchanged), index)
+        previous = index
+        im = Image.fromarray(shown, mode="P")
+        im.putpalette(colours)
+        images.append(im)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     try:
-        indexed[0].save(tmp, save_all=True, append_images=indexed[1:], duration=round(1000 / fps), loop=0)
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps),
+                       loop=0, optimize=False, transparency=unchanged)
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -312,6 +312,35 @@ def test_gif_palette_lookup_is_the_nearest_entry_for_packed_pixels():
     np.testing.assert_array_equal(lookup(packed.ravel()), got)  # the second call reads the table
 
 
+def test_gif_frames_decode_to_the_frames_written(tmp_path):
+    """write_gif keeps of each frame what changed: decoded (each over the one before), every frame is whole."""
+    import io
+
+    from PIL import Image, ImageSequence
+
+    rng = np.random.default_rng(7)
+    palette = rng.integers(0, 256, size=(20, 3)).astype(np.uint8)
+    frames = [rng.integers(0, 20, size=(24, 32)).astype(np.uint8)]
+    for k in range(6):
+        frame = frames[-1].copy()
+        frame[k:k + 5, 2 * k:2 * k + 7] = rng.integers(0, 20, size=(5, 7))  # a patch moves
+        frames.append(frame)
+    frames.append(frames[-1].copy())  # a frame like the one before
+    frames.append(np.zeros_like(frames[0]))  # every pixel changes
+    path = figures.write_gif(tmp_path / "a.gif", palette, frames, fps=10)
+    decoded = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(Image.open(io.BytesIO(path.read_bytes())))]
+
+    def distinct(images):  # a GIF may hold a frame equal to the one before as a longer duration of it
+        return [f for k, f in enumerate(images) if k == 0 or not np.array_equal(f, images[k - 1])]
+
+    expected = distinct([palette[f] for f in frames])
+    got = distinct(decoded)
+    assert len(got) == len(expected) == len(frames) - 1
+    for g, e in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(g, e)
+    assert not list(tmp_path.glob(".*"))
+
+
 @pytest.mark.parametrize("processes", [1, 2])
 def test_figures_from_the_workers_are_the_files_drawn_here(paper_run, tmp_path, processes):
     """The CLI's way (the main run's figures begun early, the rest after the baseline) writes the same bytes."""
