@@ -563,10 +563,10 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     written and :class:`~cosim.interrupt.Interrupted` is raised.
 
     ``figure_worker=True`` renders the figures in two worker processes
-    (:class:`cosim.rendering.FigureWorker`, started before the build so that their
-    imports overlap the simulations; the main run's own figures are drawn while the
-    baseline runs). They are started with ``spawn``, which imports
-    the caller's ``__main__`` again: the CLI asks for it; a script that does should
+    (:class:`cosim.rendering.FigureWorker`, whose fork server is started before the
+    build so that its imports overlap the simulations; the main run's own figures are
+    drawn while the baseline runs). Each worker imports the caller's ``__main__``
+    again (as with ``spawn``): the CLI asks for them; a script that does should
     guard its entry point with ``if __name__ == "__main__":``.
     """
     stop = stop or StopRequest()  # not installed: never records a signal

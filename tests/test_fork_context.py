@@ -1,0 +1,56 @@
+"""A multiprocessing context with a fork server of its own (cosim.fork_context)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+import pytest
+
+pytestmark = pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(),
+                                reason="no fork server on this platform")
+
+PRELOADED = "wave"  # imported by nothing here: in a child only when its server imported it
+
+
+def _child_facts() -> tuple[int, bool, str]:
+    import cosim
+
+    return os.getppid(), PRELOADED in sys.modules, cosim.__file__
+
+
+def test_processes_are_forked_from_the_own_server_after_its_imports():
+    from multiprocessing import forkserver
+
+    from cosim.fork_context import OwnForkServer
+
+    shared_before = forkserver._forkserver._forkserver_pid
+    context = OwnForkServer([PRELOADED])
+    server = context.start()
+    try:
+        with ProcessPoolExecutor(2, mp_context=context) as pool:
+            facts = [pool.submit(_child_facts).result(timeout=60) for _ in range(3)]
+        import cosim
+
+        for parent, preloaded, cosim_file in facts:
+            assert parent == server  # forked by the server, not spawned by this process
+            assert preloaded  # the server's import, inherited
+            assert cosim_file == cosim.__file__  # the toolchain from where this process has it
+        assert forkserver._forkserver._forkserver_pid == shared_before  # the process's own server untouched
+    finally:
+        context.stop()
+    assert context.server_pid is None
+    with pytest.raises(ChildProcessError):
+        os.waitpid(server, os.WNOHANG)  # ended and reaped
+    context.stop()  # a second stop does nothing
+
+
+def test_preload_must_be_module_names():
+    from cosim.fork_context import OwnForkServer
+
+    with pytest.raises(TypeError, match="expected a sequence of module names"):
+        OwnForkServer("numpy")
+    with pytest.raises(TypeError, match="expected a sequence of module names"):
+        OwnForkServer(["numpy", 3])
