@@ -130,14 +130,37 @@ def _add_later_commands(sub: argparse._SubParsersAction) -> None:
     commands.register(sub)
 
 
+def _early_figure_worker(argv: Sequence[str]):
+    """The figure workers of a ``run`` that draws figures, started before the parser is built; else None.
+
+    Building the parser imports most of the toolchain (0.2-0.3 s): started first,
+    the workers' fork server imports matplotlib meanwhile, and is ready when the
+    main run is saved (started after it, it was not yet, measured). The words of
+    ``argv`` only suggest such a run (the parser decides): a worker started for a
+    command that does not use it is closed, and a run not recognized here starts
+    its worker later, as any caller of :func:`cosim.run.run_scenario` does.
+    """
+    words = list(argv)
+    if (not words or words[0] != "run" or any(w in ("-h", "--help", "--no-figures") for w in words)
+            or any(w.lower().endswith(".ssp") for w in words)):
+        return None
+    from cosim.rendering import FigureWorker
+
+    return FigureWorker.start(processes=2)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from cosim.interrupt import EXIT_INTERRUPTED, terminate_as_interrupt
 
     terminate_as_interrupt()  # SIGTERM, like SIGINT, ends with one line and status 130
     command = "COMMAND"
+    argv = sys.argv[1:] if argv is None else list(argv)
+    worker = None
     try:
+        worker = _early_figure_worker(argv)
         parser = build_parser()
         args = parser.parse_args(argv)
+        args.figure_worker = worker  # the command that uses it closes it
         command = args.command
         show_status(not getattr(args, "quiet", False))  # status lines on a terminal, unless --quiet
         return int(args.func(args) or 0)
@@ -149,6 +172,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, RuntimeError, OSError) as exc:
         print(f"tentacle-cosim {command}: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if worker is not None:
+            worker.close(wait=False)  # nothing when the command closed it
 
 
 if __name__ == "__main__":  # pragma: no cover

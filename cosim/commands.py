@@ -28,7 +28,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with StopRequest() as stop:
         summary = run_scenario(scn, out, show_progress=not args.quiet, figures=not args.no_figures, stop=stop,
-                               figure_worker=True)
+                               figure_worker=getattr(args, "figure_worker", None) or True)
     if summary.get("interrupted"):
         print(f"tentacle-cosim run: interrupted by {summary.get('interrupted_by')}: {summary.get('interruption')}; "
               f"what was recorded is in {out}/ (summary.json: \"interrupted\": true)", file=sys.stderr)

@@ -23,15 +23,17 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from cosim.progress import PhaseTimer, shown_path, status_logger
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _log = status_logger(__name__)
 
 #: The rows of a run's results.csv, by run directory: ``{dir: (names, rows)}``.
-Tables = Mapping[Path, tuple[list[str], np.ndarray]]
+Tables = Mapping[Path, tuple[list[str], "np.ndarray"]]  # numpy imported where used: a CLI starts workers first
 
 ANIMATION = "animation"
 
@@ -243,6 +245,8 @@ class FigureWorker:
             if self._dir is None:
                 self._dir = tempfile.TemporaryDirectory(prefix="tentacle-figures-")
             path = Path(self._dir.name) / f"rows-{len(self._files)}.npy"
+            import numpy as np
+
             np.save(path, rows)
             self._files[key] = (rows, str(path))  # rows kept: their id() is not reused meanwhile
         return list(names), self._files[key][1]
@@ -283,6 +287,8 @@ class FigureWorker:
 
 def _render_shared(directory: Path, name: str, shared: Mapping[Path, tuple[list[str], str]]) -> Path:
     """:func:`render_job` in a worker, on the rows :meth:`FigureWorker.submit` saved (mapped, not read)."""
+    import numpy as np
+
     tables = {run: (names, np.load(path, mmap_mode="r")) for run, (names, path) in shared.items()}
     return render_job(directory, name, tables)
 

@@ -551,7 +551,7 @@ def metric_spec(meta: dict[str, Any], scn: Scenario) -> MetricSpec:
 
 def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_progress: bool = True,
                  figures: bool = True, stop: StopRequest | None = None,
-                 figure_worker: bool = False) -> dict[str, Any]:
+                 figure_worker: Any = False) -> dict[str, Any]:
     """Run a scenario (and its conventional baseline when asked) and write everything into ``out``.
 
     The run is written into a temporary directory beside ``out`` and renamed into
@@ -567,14 +567,21 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     build so that its imports overlap the simulations; the main run's own figures are
     drawn while the baseline runs). Each worker imports the caller's ``__main__``
     again (as with ``spawn``): the CLI asks for them; a script that does should
-    guard its entry point with ``if __name__ == "__main__":``.
+    guard its entry point with ``if __name__ == "__main__":``. A
+    :class:`~cosim.rendering.FigureWorker` given as ``figure_worker`` (started
+    earlier by the caller) is used instead, and closed here like one started here.
     """
     stop = stop or StopRequest()  # not installed: never records a signal
     kind = controller or scn.data["controller"]["type"]
     timer = PhaseTimer()
     tables: dict[Path, tuple[list[str], np.ndarray]] = {}  # the rows of results.csv, for the figures
     worker = None
-    if figures and figure_worker:
+    if figure_worker is not True and figure_worker:  # the caller's
+        worker = figure_worker
+        if not figures:
+            worker.close(wait=False)
+            worker = None
+    elif figures and figure_worker:
         from cosim.rendering import FigureWorker
 
         worker = FigureWorker.start(processes=2)  # their imports overlap the build and the simulations

@@ -427,3 +427,18 @@ def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
     while any(alive(p) for p in pids) and time.monotonic() < end:
         time.sleep(0.1)
     assert not [p for p in pids if alive(p)], "a figure worker or its server outlived its killed parent"
+
+
+def test_the_cli_starts_the_figure_workers_first_only_for_a_run_with_figures():
+    """cli._early_figure_worker: a guess from argv (the parser decides); every other command starts none."""
+    from cosim import cli
+
+    for argv in ([], ["plot", "out"], ["run", "--no-figures"], ["run", "--help"], ["run", "a.SSP"],
+                 ["sweep", "run"], ["scenarios"]):
+        assert cli._early_figure_worker(argv) is None, argv
+    worker = cli._early_figure_worker(["run", "--out", "somewhere", "--quiet"])
+    try:
+        assert worker is None or isinstance(worker, rendering.FigureWorker)  # None on a one-core machine
+    finally:
+        if worker is not None:
+            worker.close(wait=False)
