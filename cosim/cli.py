@@ -6,8 +6,12 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cosim.progress import show_status, status_logger
+
+if TYPE_CHECKING:
+    from cosim.rendering import FigureWorker
 
 _log = status_logger(__name__)
 
@@ -130,7 +134,7 @@ def _add_later_commands(sub: argparse._SubParsersAction) -> None:
     commands.register(sub)
 
 
-def _early_figure_worker(argv: Sequence[str]):
+def _early_figure_worker(argv: Sequence[str]) -> FigureWorker | None:
     """The figure workers of a ``run`` that draws figures, started before the parser is built; else None.
 
     Building the parser imports most of the toolchain (0.2-0.3 s): started first,

@@ -13,7 +13,7 @@ import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from cosim.native_loop import NativeCheck
 from cosim.progress import PhaseTimer, Progress, shown_path, status_logger
 from cosim.recorder import write_atomic, write_json, write_results_csv
 from cosim.scenario import Scenario, ScenarioError
+
+if TYPE_CHECKING:
+    from cosim.rendering import FigureWorker
 
 PLANT, TRAJECTORY, LOAD, FORCE, CONTROLLER = "plant", "trajectory", "load", "force", "controller"
 
@@ -551,7 +554,7 @@ def metric_spec(meta: dict[str, Any], scn: Scenario) -> MetricSpec:
 
 def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_progress: bool = True,
                  figures: bool = True, stop: StopRequest | None = None,
-                 figure_worker: Any = False) -> dict[str, Any]:
+                 figure_worker: bool | FigureWorker = False) -> dict[str, Any]:
     """Run a scenario (and its conventional baseline when asked) and write everything into ``out``.
 
     The run is written into a temporary directory beside ``out`` and renamed into
