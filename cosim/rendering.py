@@ -200,7 +200,9 @@ class FigureWorker:
             raise ValueError(f"processes: expected an integer >= 1, got {processes!r}")
         self.processes = processes
         self._server = None
-        if "forkserver" in multiprocessing.get_all_start_methods():
+        if "forkserver" in multiprocessing.get_all_start_methods() and sys.version_info < (3, 14):
+            # cosim.fork_context reuses multiprocessing's launch code, checked on Python 3.11-3.13: a later
+            # Python spawns its workers until it is checked there too.
             from cosim.fork_context import OwnForkServer
 
             # The server imports matplotlib once while the caller goes on; the processes are forked from it at
@@ -208,7 +210,7 @@ class FigureWorker:
             self._server = OwnForkServer(SERVER_PRELOAD)
             self._server.start()
             context = self._server
-        else:  # pragma: no cover - Windows: spawned, each importing everything, all of them started now
+        else:  # pragma: no cover - Windows, Python 3.14+: spawned, each importing everything, all started now
             context = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(processes, mp_context=context, initializer=_worker_init,
                                          initargs=(os.getpid(),))
