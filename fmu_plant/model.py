@@ -39,6 +39,7 @@ at the level of the integration error. State vector
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -492,22 +493,8 @@ def cholesky_solve(a: ca.SX, b: ca.SX) -> ca.SX:
             for m in range(j):
                 acc -= lower[i][m] * lower[j][m]
             lower[i][j] = ca.sqrt(acc) if i == j else acc / lower[j][j]
-    cols = []
-    for col in range(b.shape[1]):
-        y = [None] * n
-        for i in range(n):
-            acc = b[i, col]
-            for m in range(i):
-                acc -= lower[i][m] * y[m]
-            y[i] = acc / lower[i][i]
-        x = [None] * n
-        for i in reversed(range(n)):
-            acc = y[i]
-            for m in range(i + 1, n):
-                acc -= lower[m][i] * x[m]
-            x[i] = acc / lower[i][i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols)
+    by_diagonal = lambda i, v: v / lower[i][i]  # noqa: E731
+    return _substitute(lower, b, by_diagonal, lambda i, v: v, by_diagonal)
 
 
 def ldl_solve(a: ca.SX, b: ca.SX) -> ca.SX:
@@ -530,6 +517,19 @@ def ldl_solve(a: ca.SX, b: ca.SX) -> ca.SX:
             for m in range(j):
                 acc -= lower[i][m] * ld[m]
             lower[i][j] = acc * inv_d[j]
+    unchanged = lambda i, v: v  # noqa: E731
+    return _substitute(lower, b, unchanged, lambda i, v: v * inv_d[i], unchanged)
+
+
+def _substitute(lower: list, b: ca.SX, forward_end: Callable, backward_start: Callable,
+                backward_end: Callable) -> ca.SX:
+    """``x`` of ``L y = b``, then ``L^T x = y``, column by column (``lower[i][m]``: ``L`` below the diagonal).
+
+    ``forward_end(i, v)`` makes ``y_i`` of the forward sum ``v``, ``backward_start(i, y_i)``
+    starts the backward sum of ``x_i`` and ``backward_end(i, v)`` makes ``x_i`` of it: the
+    diagonal of a Cholesky factor divides, that of an ``LDL^T`` one is 1 with ``D^-1`` scaling.
+    """
+    n = len(lower)
     cols = []
     for col in range(b.shape[1]):
         y = [None] * n
@@ -537,12 +537,12 @@ def ldl_solve(a: ca.SX, b: ca.SX) -> ca.SX:
             acc = b[i, col]
             for m in range(i):
                 acc -= lower[i][m] * y[m]
-            y[i] = acc
+            y[i] = forward_end(i, acc)
         x = [None] * n
         for i in reversed(range(n)):
-            acc = y[i] * inv_d[i]
+            acc = backward_start(i, y[i])
             for m in range(i + 1, n):
                 acc -= lower[m][i] * x[m]
-            x[i] = acc
+            x[i] = backward_end(i, acc)
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
