@@ -45,9 +45,11 @@ compare).
 The local cluster's workers (``--local-workers``) are threads of the sweep's
 own process when the first point's loop runs in C (``auto``, the default):
 that loop releases the GIL, so the threads run their points in parallel, and
-the cluster starts in well under 0.1 s instead of the 0.7-1.2 s of starting
-processes (measured on 2 cores, where that start-up took as much CPU as an
-8-point sweep). What a thread must not share with another is taken one at a
+no process is started: the start-up (importing Dask's ``distributed``,
+assembling the first point's loop in the client and in each thread, the
+cluster itself in about 0.05 s) took 0.6-0.8 s instead of the 0.7-1.2 s with
+processes, and far less CPU (measured on 2 cores, where the processes'
+start-up took as much CPU as an 8-point sweep). What a thread must not share with another is taken one at a
 time (:mod:`cosim.sweep_worker`), and the generated solvers keep their memory
 per thread (:func:`controllers.compiled.thread_local_statics`). Otherwise, or
 with ``--local-workers processes``, the workers are processes forked from a
@@ -230,8 +232,8 @@ class _Cluster:
             options: dict[str, Any] = {"n_workers": n, "threads_per_worker": 1, "dashboard_address": None,
                                        "silence_logs": logging.ERROR}
             if kind == "threads":
-                # Workers in this process: no process to start, nothing to import again (0.05-0.1 s instead of
-                # 0.7-1.2 s of start-up, measured). No memory limit: a thread cannot be restarted.
+                # Workers in this process: no process to start, nothing to import again (the cluster in about
+                # 0.05 s, measured). No memory limit: a thread cannot be restarted.
                 sweep_worker.allow_thread_runs()
                 options.update(processes=False, memory_limit=0)
                 context = contextlib.nullcontext()
@@ -371,7 +373,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
         Seconds to wait for the scheduler (and for ``workers`` workers).
     local_workers : {"auto", "threads", "processes"}
         Local cluster: workers as threads of this process (the master's loop in
-        C releases the GIL; start-up in well under 0.1 s), as processes (a
+        C releases the GIL; no process to start), as processes (a
         crash or a leak stays in its worker, which the nanny restarts; the
         Python loop of a block without a native step runs in parallel), or
         ``"auto"``: threads when the first point's loop runs in C.
@@ -613,7 +615,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "for N workers")
     s.add_argument("--local-workers", choices=LOCAL_WORKERS, default="auto",
                    help="local cluster: workers as threads of this process (the loop in C runs them in "
-                        "parallel; starts in well under 0.1 s) or as processes (a crashing run takes only its "
+                        "parallel; no process to start) or as processes (a crashing run takes only its "
                         "worker down; blocks without a native step run in parallel); auto (default): threads "
                         "when the first point's loop runs in C")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
