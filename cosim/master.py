@@ -368,19 +368,34 @@ class Master:
         if isinstance(self.chunk_steps, bool) or not isinstance(self.chunk_steps, int) or self.chunk_steps < 1:
             raise WiringError(f"chunk_steps: expected an integer >= 1, got {self.chunk_steps!r}")
 
-    def _native_steps(self, every_step: bool, check: object) -> dict[str, Any] | None:
-        """The blocks' native steps when this run's loop runs in C (``None``: in Python)."""
+    def python_loop_reason(self) -> str | None:
+        """Why a run of this master (with a check that has its C part) takes the Python loop; ``None``: in C.
+
+        ``None`` unless ``loop`` is ``"python"`` or a setting or a block keeps the
+        loop out of C (a loop library that cannot be built is found by the run,
+        which then warns and goes on in Python).
+        """
         if self.loop == "python":
-            return None
+            return "loop 'python'"
+        return self._native_plan(all(self.every.get(n, 1) == 1 for n in self._order), None)[0]
+
+    def _native_plan(self, every_step: bool, check: object) -> tuple[str | None, dict[str, Any]]:
+        """(why the loop cannot run in C, as the master and the blocks decide, or None; the blocks' native steps)."""
         why = native_loop.unavailable(self.plant, self.ordering, every_step, check)
         steps = {}
         if why is None:
             for n in self._order:
                 step = native_loop.offered_step(self.blocks[n])
                 if step is None:
-                    why = f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step of its own"
-                    break
+                    return f"block {n!r} ({type(self.blocks[n]).__name__}) has no native step of its own", {}
                 steps[n] = step
+        return why, steps
+
+    def _native_steps(self, every_step: bool, check: object) -> dict[str, Any] | None:
+        """The blocks' native steps when this run's loop runs in C (``None``: in Python)."""
+        if self.loop == "python":
+            return None
+        why, steps = self._native_plan(every_step, check)
         if why is None:
             try:
                 native_loop.library()  # built (or loaded) before the run: its error is not a run's failure

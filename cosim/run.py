@@ -578,13 +578,11 @@ def run_scenario(scn: Scenario, out: Path, controller: str | None = None, show_p
     kind = controller or scn.data["controller"]["type"]
     timer = PhaseTimer()
     tables: dict[Path, tuple[list[str], np.ndarray]] = {}  # the rows of results.csv, for the figures
-    worker = None
-    if figure_worker is not True and figure_worker:  # the caller's
-        worker = figure_worker
-        if not figures:
-            worker.close(wait=False)
-            worker = None
-    elif figures and figure_worker:
+    worker = None if isinstance(figure_worker, bool) else figure_worker  # the caller's
+    if worker is not None and not figures:
+        worker.close(wait=False)
+        worker = None
+    elif figures and figure_worker is True:
         from cosim.rendering import FigureWorker
 
         worker = FigureWorker.start(processes=2)  # their imports overlap the build and the simulations

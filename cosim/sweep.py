@@ -318,7 +318,7 @@ def worker_environment() -> dict[str, str]:
 def _warm_up(point: Point, plant: Plant) -> bool:
     """Assemble one point in the client: the controllers' C is then in the build cache for local workers.
 
-    Returns whether the point's loop runs in C (every block offers a native step).
+    Returns whether the point's loop runs in C (:meth:`cosim.master.Master.python_loop_reason`).
     """
     from cosim.run import assemble
 
@@ -327,7 +327,7 @@ def _warm_up(point: Point, plant: Plant) -> bool:
     except (ValueError, TypeError, RuntimeError):
         return False  # the point fails on its worker too, and is recorded there
     asm.master.plant.close()
-    return sweep_worker.runs_in_c(asm)
+    return asm.master.python_loop_reason() is None
 
 
 def _save_kept(out: Path, row: dict[str, Any], scn: Scenario) -> None:

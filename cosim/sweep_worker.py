@@ -138,8 +138,8 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     return asm
 
 
-def runs_in_c(asm: Any) -> bool:
-    """Whether every block of ``asm`` offers a native step (then its run holds no lock)."""
+def _every_block_native(asm: Any) -> bool:
+    """Whether every block of ``asm`` offers a native step: its ``step`` is then safe beside another thread's."""
     from cosim.native_loop import offered_step
 
     return all(offered_step(b) is not None for b in asm.master.blocks.values())
@@ -207,7 +207,7 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
     try:
         asm = worker_loop(scn, path)
         label, stop = f"run {task['run']}", _Cancel()
-        if runs_in_c(asm):
+        if _every_block_native(asm):
             result = run_assembly(asm, scn, label, show_progress=False, stop=stop)
         else:
             with _EXCLUSIVE:

@@ -253,6 +253,21 @@ def test_runs_the_native_loop_cannot_take_run_in_python(plant_fmu):
         Master(base.plant, base.blocks, base.connections, base.step, loop="C")
 
 
+def test_the_master_says_why_a_run_would_take_the_python_loop(plant_fmu):
+    """``Master.python_loop_reason``, which a sweep asks before it picks its workers, agrees with the runs."""
+    scn = load("paper", {"controller": {"compare_conventional": False}})
+    base = assemble(scn, fmu_path=plant_fmu()).master
+    assert base.python_loop_reason() is None and base.run(0.01).loop == "native"
+    base.loop = "python"
+    assert base.python_loop_reason() == "loop 'python'"
+    jacobi = dataclasses.replace(base, ordering="jacobi", loop="auto")
+    assert "ordering 'jacobi'" in jacobi.python_loop_reason() and jacobi.run(0.01).loop == "python"
+    blocks = {**base.blocks, "gain": _Gain()}
+    mixed = Master(base.plant, blocks, [*base.connections, Connection("plant.arm1.q[1]", "gain.u")], base.step)
+    assert mixed.python_loop_reason() == "block 'gain' (_Gain) has no native step of its own"
+    assert mixed.run(0.01).loop == "python"
+
+
 def test_the_force_distributions_native_step_with_the_mass_as_input_is_its_python_step():
     import ctypes
 
