@@ -172,14 +172,18 @@ class FmuBlock:
     def initialize(self, start_time: float = 0.0) -> None:
         """Instantiate, set the parameters, and initialize at ``start_time``.
 
-        A live instance (an earlier ``initialize`` without :meth:`close`) is closed
-        first: its library is unloaded before the FMU is unpacked again, since
-        writing over a loaded shared library crashes the process.
+        The FMU is unpacked and its library loaded at the first call. A live
+        instance (an earlier ``initialize`` without :meth:`close`) is terminated and
+        freed first, and the new one comes from the same loaded library: a run after
+        a run neither unpacks the FMU nor loads its library again (a sweep's worker
+        starts each point so). After :meth:`close`, the next call unpacks anew.
         """
-        if self._fmu is not None:
-            self.close()
-        extract(str(self.path), unzipdir=self._unzip)
         try:
+            if self._fmu is None:
+                extract(str(self.path), unzipdir=self._unzip)
+                self._fmu = self._load_library()
+            else:
+                self.free_instance()
             if self.fmi_version == "2":
                 self._init_fmi2(start_time)
             else:
@@ -189,13 +193,18 @@ class FmuBlock:
             raise
         self.time = start_time
 
+    def _load_library(self) -> Any:
+        from fmpy import fmi2, fmi3
+
+        md = self.description
+        cls = fmi2.FMU2Slave if self.fmi_version == "2" else fmi3.FMU3Slave
+        return cls(guid=md.guid, unzipDirectory=self._unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                   instanceName=self.name)
+
     def _init_fmi2(self, start_time: float) -> None:
         from fmpy import fmi2
 
-        md = self.description
-        fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
-        self._fmu = fmu
+        fmu = self._fmu
         callbacks = fmi2.fmi2CallbackFunctions()
         callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(self._fmi2_logger)
         callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
@@ -221,10 +230,7 @@ class FmuBlock:
     def _init_fmi3(self, start_time: float) -> None:
         from fmpy import fmi3
 
-        md = self.description
-        fmu = fmi3.FMU3Slave(guid=md.guid, unzipDirectory=self._unzip,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
-        self._fmu = fmu
+        fmu = self._fmu
         self._log_cb = fmi3.fmi3LogMessageCallback(self._fmi3_logger)
         try:
             fmu.instantiate(loggingOn=False, logMessage=self._log_cb)
@@ -397,16 +403,24 @@ class FmuBlock:
         return list(self._log)
 
     # -- tear-down ------------------------------------------------------------------
-    def close(self) -> None:
-        """Terminate (if running) and free the instance; idempotent."""
-        fmu, comp = self._fmu, self._component
-        self._fmu = self._component = None
-        self._unbind_hot_path()  # the raw pointers die with the library
-        if fmu is not None and comp is not None:
+    def free_instance(self) -> None:
+        """Terminate (if running) and free the instance, keeping the library loaded; idempotent.
+
+        The next :meth:`initialize` instantiates from that library (the end of a run);
+        :meth:`close` also unloads it.
+        """
+        comp, self._component = self._component, None
+        self._unbind_hot_path()  # their arguments name the instance
+        if self._fmu is not None and comp is not None:
             term = "fmi2Terminate" if self.fmi_version == "2" else "fmi3Terminate"
             free = "fmi2FreeInstance" if self.fmi_version == "2" else "fmi3FreeInstance"
-            fmu._functions[term](comp)  # status ignored: we are tearing down
-            fmu._functions[free](comp)
+            self._fmu._functions[term](comp)  # status ignored: we are tearing down
+            self._fmu._functions[free](comp)
+
+    def close(self) -> None:
+        """Terminate (if running) and free the instance, and unload the library; idempotent."""
+        self.free_instance()
+        fmu, self._fmu = self._fmu, None
         if fmu is not None:
             try:
                 fmu.freeLibrary()
@@ -487,8 +501,7 @@ class FmuStepBlock:
             self._initial, self._primed = self._primed, None
             return
         self._initial = self._primed = None
-        self.fmu.close()
-        self.fmu.initialize(self.start_time)
+        self.fmu.initialize(self.start_time)  # a new instance, from the library loaded already
 
     @property
     def start_outputs(self) -> np.ndarray | None:

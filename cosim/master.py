@@ -275,7 +275,8 @@ class Master:
         part flags and on the last row of every chunk (at most
         :data:`cosim.native_loop.CHUNK_STEPS` steps, and at the progress points).
         ``time_parts`` (native loop) records the seconds of each part in
-        :attr:`RunResult.part_seconds`. The plant is closed on every path.
+        :attr:`RunResult.part_seconds`. The plant's instance is freed on every path
+        (:meth:`FmuBlock.free_instance`; ``plant.close()`` also unloads its library).
         """
         self._check_chunk_steps()  # an attribute: it may have been set since
         n_steps = int(round((stop_time - start_time) / self.step))
@@ -357,7 +358,7 @@ class Master:
         finally:
             if native is not None:
                 n_rows = native.rows
-            plant.close()
+            plant.free_instance()  # the library stays loaded: the next run instantiates from it
             if direct:
                 plant.output_into(None)
         wall = time.perf_counter() - started

@@ -434,13 +434,18 @@ def test_distributed_linear_solvers_agree(monkeypatch):
 
 @pytest.mark.parametrize("fmi", ["2", "3"])
 def test_initialize_again_without_close_restarts_the_instance(plant_fmu, fmi):
-    """A second initialize() of an FmuBlock starts over, as a fresh one would (it used to unpack the FMU over
-    its loaded library and crash the process, so the check runs in a child process)."""
+    """A second initialize() of an FmuBlock starts over, as a fresh one would, from the library it loaded
+    (unpacked once); after close() it unpacks anew. (It once unpacked the FMU over its loaded library and
+    crashed the process, so the check runs in a child process.)"""
     import subprocess
     import sys
 
     code = ("import sys, numpy as np\n"
+            "import cosim.fmu_block as fb\n"
             "from cosim.fmu_block import FmuBlock\n"
+            "unpacked = []\n"
+            "extract = fb.extract\n"
+            "fb.extract = lambda *a, **k: (unpacked.append(a), extract(*a, **k))[1]\n"
             "def run(b):\n"
             "    b.initialize(0.0)\n"
             "    u = np.full(len(b.inputs), 0.02)\n"
@@ -449,9 +454,15 @@ def test_initialize_again_without_close_restarts_the_instance(plant_fmu, fmi):
             "    return b.get_outputs().copy()\n"
             "with FmuBlock(sys.argv[1]) as b:\n"
             "    first = run(b)\n"
+            "    library = b._fmu\n"
             "    again = run(b)\n"
+            "    assert b._fmu is library and len(unpacked) == 1, unpacked\n"
+            "    b.close()\n"
+            "    closed = run(b)\n"
+            "    assert len(unpacked) == 2, unpacked\n"
             "with FmuBlock(sys.argv[1]) as fresh:\n"
             "    assert np.array_equal(again, run(fresh)) and np.array_equal(first, again)\n"
+            "    assert np.array_equal(closed, first)\n"
             "print('same')\n")
     proc = subprocess.run([sys.executable, "-c", code, str(plant_fmu(fmi=fmi))], capture_output=True, text=True,
                           timeout=120, check=False)
