@@ -8,6 +8,8 @@ decimal separator. Units are in the sidecar ``results.units.json``.
 from __future__ import annotations
 
 import csv
+import ctypes
+import functools
 import io
 import json
 import os
@@ -55,6 +57,54 @@ def _plain(obj: Any) -> Any:
 
 #: Rows formatted at a time by :func:`write_results_csv`: the text of one chunk is what it adds to memory.
 CSV_CHUNK_ROWS = 4096
+#: Bytes the C formatter reserves per value (``cosim/c/csv_rows.c``: the longest ``%.17g`` and a separator).
+_CELL_MAX = 26
+#: Bytes of text the C formatter makes at a time (its buffer): at most :data:`CSV_CHUNK_ROWS` rows.
+_CSV_CHUNK_BYTES = 4 << 20
+_CSV_SOURCE = Path(__file__).with_name("c") / "csv_rows.c"
+
+
+@functools.cache
+def _csv_library(root: Path) -> ctypes.CDLL | None:
+    """The compiled row formatter of the build cache at ``root``; None when it cannot be built here."""
+    from fmu_plant.cache import BuildError, CacheError, cached_library
+
+    try:
+        lib = ctypes.CDLL(str(cached_library("native", "csv_rows", [_CSV_SOURCE], key_parts=["csv-rows-v1"])))
+    except (BuildError, CacheError, OSError):
+        return None
+    lib.format_rows.restype = ctypes.c_int64
+    lib.format_rows.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int32, ctypes.c_char_p,
+                                ctypes.c_int64]
+    return lib
+
+
+def format_rows(rows: np.ndarray, digits: int = 17, buffer: ctypes.Array | None = None) -> memoryview | None:
+    """The CSV text of ``rows`` (2-D) as ``np.savetxt(fmt=f"%.{digits}g", delimiter=",")`` writes it, in C.
+
+    Byte for byte the same (C's printf rounds correctly, as Python's formatting does;
+    every NaN is ``nan``), several times faster; the call releases the GIL. The text
+    is written into ``buffer`` (a ``ctypes`` char array of at least :func:`csv_capacity`
+    bytes, made when None) and returned as a view of it. None when the formatter is not
+    available (no compiler for the build cache) or the C locale's decimal point is not
+    ``.``: the caller formats in Python then.
+    """
+    from fmu_plant.cache import cache_root
+
+    lib = _csv_library(cache_root())
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    if lib is None or rows.ndim != 2 or rows.shape[1] == 0:
+        return None
+    n, m = rows.shape
+    if buffer is None or len(buffer) < csv_capacity(n, m):
+        buffer = ctypes.create_string_buffer(csv_capacity(n, m))
+    written = lib.format_rows(rows.ctypes.data, n, m, digits, buffer, len(buffer))
+    return memoryview(buffer).cast("B")[:written] if written >= 0 else None
+
+
+def csv_capacity(rows: int, cols: int) -> int:
+    """Bytes :func:`format_rows` needs for a table of ``rows x cols``."""
+    return max(rows * cols * _CELL_MAX, 1)
 
 
 def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str], data: np.ndarray,
@@ -79,8 +129,19 @@ def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str
             header = io.StringIO()
             csv.writer(header, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n").writerow(["time", *names])
             f.write(header.getvalue())
-            for start in range(0, len(data), CSV_CHUNK_ROWS):
-                np.savetxt(f, data[start:start + CSV_CHUNK_ROWS], delimiter=",", fmt=f"%.{digits}g")
+            width = data.shape[1] if data.ndim == 2 else 1
+            chunk_rows = max(1, min(CSV_CHUNK_ROWS, _CSV_CHUNK_BYTES // (_CELL_MAX * width)))
+            buffer = None
+            for start in range(0, len(data), chunk_rows):
+                chunk = data[start:start + chunk_rows]
+                if buffer is None and data.ndim == 2:
+                    buffer = ctypes.create_string_buffer(csv_capacity(len(chunk), width))
+                text = format_rows(chunk, digits, buffer) if data.ndim == 2 else None
+                if text is None:
+                    np.savetxt(f, chunk, delimiter=",", fmt=f"%.{digits}g")
+                else:
+                    f.flush()  # the header, and nothing else, is in the text layer
+                    f.buffer.write(text)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
