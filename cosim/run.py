@@ -42,6 +42,7 @@ class Assembly:
     master: Master
     meta: dict[str, Any]
     stop: float
+    configs: BlockConfigs | None = None  # the blocks' configurations it was built from
 
 
 def in_section(section: str, fn: Callable[[], Any]) -> Any:
@@ -236,7 +237,7 @@ def assemble(scn: Scenario, controller: str | None = None, fmu_path: Path | None
         "load_estimation": configs.load is not None,
         "step_s": step, "fmu": str(path),
     }
-    return Assembly(master, meta, float(sim["stop"]))
+    return Assembly(master, meta, float(sim["stop"]), configs)
 
 
 def _user_controller(scn: Scenario, kind: str, configs: BlockConfigs, step: float) -> Block:
@@ -266,11 +267,13 @@ def with_plant_parameters(asm: Assembly, scn: Scenario) -> Assembly:
     The blocks and their wiring are kept (:meth:`Master.run` resets them at
     the start of every run); the plant takes the new start values at its next
     initialization. The caller vouches that the rest of the scenario is the
-    same (a sweep worker keys its loop on it).
+    same (a sweep worker keys its loop on it): the blocks' configurations ``asm``
+    was built from hold for ``scn`` too (:func:`block_configs` reads no
+    ``plant.parameters``), so the start angles are not solved again.
     """
-    params = plant_parameters(scn, block_configs(scn))
+    params = plant_parameters(scn, asm.configs or block_configs(scn))
     asm.master.plant.parameters = params
-    return Assembly(asm.master, {**asm.meta, "true_mass_kg": _true_mass(params)}, asm.stop)
+    return Assembly(asm.master, {**asm.meta, "true_mass_kg": _true_mass(params)}, asm.stop, asm.configs)
 
 
 def plant_parameters(scn: Scenario, configs: BlockConfigs) -> dict[str, float]:
