@@ -44,12 +44,12 @@ compare).
 
 The local cluster's workers (``--local-workers``) are threads of the sweep's
 own process when the first point's loop runs in C (``auto``, the default):
-that loop releases the GIL, so the threads run their points in parallel, and
-no process is started: the start-up (importing Dask's ``distributed``,
-assembling the first point's loop in the client and in each thread, the
-cluster itself in about 0.05 s) took 0.6-0.8 s instead of the 0.7-1.2 s with
-processes, and far less CPU (measured on 2 cores, where the processes'
-start-up took as much CPU as an 8-point sweep). What a thread must not share with another is taken one at a
+that loop releases the GIL, so the threads run their points in parallel. They
+are run by Dask's local threaded scheduler (:mod:`cosim.sweep_cluster`): no
+process is started and Dask's ``distributed`` is not imported, so the start-up
+is assembling the first point's loop in the client and in each thread (0.2-0.3 s
+on 2 cores, measured, against 0.6-0.8 s with ``distributed``'s in-process cluster
+and 0.7-1.2 s with processes). What a thread must not share with another is taken one at a
 time (:mod:`cosim.sweep_worker`), and the generated solvers keep their memory
 per thread (:func:`controllers.compiled.thread_local_statics`). Otherwise, or
 with ``--local-workers processes``, the workers are processes forked from a
@@ -105,22 +105,19 @@ controllers' generated C (compiled once per machine, then reused).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import sys
 import time
-import uuid
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cosim import sweep_worker
 from cosim.progress import status_logger
 from cosim.recorder import write_atomic, write_json
 from cosim.scenario import Scenario
+from cosim.sweep_cluster import CONNECT_TIMEOUT_S, LOCAL_WORKERS, open_cluster, worker_environment
 from cosim.sweep_figure import plot_sweep
 from cosim.sweep_plan import MAX_POINTS, Plant, Point, SweepError, SweepPlan, plan_sweep
 from cosim.sweep_table import (
@@ -135,13 +132,11 @@ from cosim.sweep_table import (
     read_table,
     write_table,
 )
-from cosim.sweep_worker import fmu_payload, import_toolchain, point_task, prime_worker, run_point
+from cosim.sweep_worker import point_task
 
 _log = status_logger(__name__)
 
 FINISHED = ("ok", "diverged")
-#: Seconds ``--scheduler`` waits for the scheduler (and for ``--workers`` workers) by default.
-CONNECT_TIMEOUT_S = 10.0
 
 
 # -- the client side ------------------------------------------------------------------------
@@ -182,137 +177,6 @@ def _previous(out: Path, plan: SweepPlan) -> dict[str, dict[str, Any]]:
     if header and header != columns(plan.keys):
         raise SweepError(f"--out {out}: {TABLE} has other columns than this sweep; use another --out")
     return {r["point"]: r for r in rows}
-
-
-class SchedulerUnreachable(OSError):
-    """The ``--scheduler`` did not answer within the connect timeout."""
-
-
-#: How a local cluster runs its workers: ``auto`` (threads when the first point's loop runs in C), or either.
-LOCAL_WORKERS = ("auto", "threads", "processes")
-
-
-class _Cluster:
-    """A Dask client on an existing scheduler, or on an embedded local cluster of threads or processes."""
-
-    def __init__(self, scheduler: str | None, workers: int | None, timeout: float = CONNECT_TIMEOUT_S,
-                 kind: str = "processes") -> None:
-        import logging
-
-        from distributed import Client, LocalCluster
-
-        self.cluster = None
-        self.kind = kind
-        if scheduler:
-            try:
-                self.client = Client(scheduler, timeout=timeout)
-            except OSError as exc:  # distributed: "Timed out trying to connect to ... after N s"
-                raise SchedulerUnreachable(f"--scheduler {scheduler}: cannot connect within {timeout:g} s ({exc}); "
-                                           "check the address, or use --connect-timeout") from None
-            try:
-                if workers:
-                    self.client.wait_for_workers(workers, timeout=timeout)
-                self.label = f"{scheduler} ({len(self.client.scheduler_info()['workers'])} workers)"
-            except BaseException:
-                self.client.close()
-                raise
-        else:
-            import dask
-
-            n = workers or os.cpu_count() or 1
-            # No statistical profiler in the workers: it samples the running task's stack every 10 ms,
-            # which slows a pure-Python loop like ours (measured 10-30 % of a run's CPU time).
-            # And fewer wake-ups of a worker's event loop while a run holds the GIL: its tick (20 ms), memory
-            # monitor (100 ms) and system monitor (500 ms) each take the GIL from the run; at 1-2 s an 8-point
-            # sweep on 2 workers took 5-7 % less time (measured; the memory limit is then enforced within 2 s).
-            settings: dict[str, Any] = {"distributed.worker.profile.enabled": False,
-                                        "distributed.admin.tick.interval": "1s",
-                                        "distributed.worker.memory.monitor-interval": "2s",
-                                        "distributed.admin.system-monitor.interval": "2s"}
-            options: dict[str, Any] = {"n_workers": n, "threads_per_worker": 1, "dashboard_address": None,
-                                       "silence_logs": logging.ERROR}
-            if kind == "threads":
-                # Workers in this process: no process to start, nothing to import again (the cluster in about
-                # 0.05 s, measured). No memory limit: a thread cannot be restarted.
-                sweep_worker.allow_thread_runs()
-                options.update(processes=False, memory_limit=0)
-                context = contextlib.nullcontext()
-                self.label = f"local cluster of {n} worker threads"
-            else:
-                from cosim import worker_server
-
-                environ = worker_environment()
-                # Workers forked from a server that has imported the toolchain (cosim.worker_server): 0.15-0.2 s
-                # of CPU each instead of about 1 s for a spawned interpreter's imports (measured).
-                settings.update({"distributed.worker.multiprocessing-method": worker_server.start(environ),
-                                 "distributed.nanny.pre-spawn-environ": environ})
-                options.update(processes=True, host="127.0.0.1")
-                # The worker processes start with SIGINT ignored (see worker_server.sigint_ignored).
-                context = worker_server.sigint_ignored()
-                self.label = f"local cluster of {n} worker processes"
-            with dask.config.set(settings), context, warnings.catch_warnings():
-                # The in-process scheduler's HTTP server falls back to another port when 8787 is taken
-                # (another cluster on this machine) and warns; the sweep does not use that server.
-                warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-                self.cluster = LocalCluster(**options)
-            try:
-                self.client = Client(self.cluster)
-            except BaseException:
-                self.cluster.close()
-                raise
-        # Import the toolchain in the workers now, not in their first run (part of the start-up);
-        # a worker without it installed is an error here, before anything runs.
-        try:
-            self.client.run(import_toolchain)
-        except ImportError as exc:
-            self.close()
-            raise SweepError(f"--scheduler {scheduler}: a worker cannot import the toolchain ({exc}); "
-                             "install tentacle-cosim on the workers") from exc
-        except BaseException:
-            self.close()
-            raise
-
-    def prime(self, task: dict[str, Any], fmu_data: bytes) -> None:
-        """Assemble ``task``'s loop on every worker, in the thread that runs its tasks (part of the start-up)."""
-        token = uuid.uuid4().hex[:8]
-        futures = [self.client.submit(prime_worker, task, fmu_data, workers=[address], allow_other_workers=False,
-                                      pure=False, key=f"tentacle-prime-{i}-{token}")
-                   for i, address in enumerate(self.client.scheduler_info()["workers"])]
-        self.client.gather(futures)
-
-    def close(self) -> None:
-        if self.kind == "threads":
-            sweep_worker.cancel_thread_runs()  # a run still going on a thread ends within a chunk
-        try:
-            self.client.close()
-        finally:
-            try:
-                if self.cluster is not None:
-                    self.cluster.close()  # waits for the worker threads' tasks
-            finally:
-                if self.kind == "threads":
-                    sweep_worker.allow_thread_runs()
-
-
-#: One BLAS/OpenMP thread per worker process (a worker runs one task at a time): Dask's own defaults.
-_THREAD_CAPS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-
-
-def worker_environment() -> dict[str, str]:
-    """Environment variables of the local cluster's worker processes, set before they start.
-
-    Dask's ``distributed.nanny.pre-spawn-environ`` (one BLAS/OpenMP thread per
-    worker, and what the user's Dask configuration adds or overrides) without its
-    ``MALLOC_TRIM_THRESHOLD_ = 64 KiB``: glibc then hands every freed block above
-    64 KiB back to the system, and each step's and each metric's temporaries fault
-    their pages in again: a point cost 0.9-1.2 s of CPU in a worker instead of
-    0.55-0.8 s (measured). Read without importing ``distributed`` (0.3 s), so that
-    the sweep command starts the workers' fork server at once.
-    """
-    import dask
-
-    configured = dask.config.get("distributed.nanny.pre-spawn-environ", default=None) or {}
-    return {k: str(v) for k, v in {**_THREAD_CAPS, **configured}.items() if k != "MALLOC_TRIM_THRESHOLD_"}
 
 
 def _warm_up(point: Point, plant: Plant) -> bool:
@@ -417,7 +281,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
             if kind == "auto":
                 kind = "threads" if in_c else "processes"
         n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
-        cluster = _Cluster(scheduler, n_local, connect_timeout, kind)
+        cluster = open_cluster(scheduler, n_local, connect_timeout, kind)
         label = cluster.label
         try:
             # Every worker assembles the loop of the first point now (imports, IK start, compiled C loaded,
@@ -441,7 +305,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
         if cluster is not None:
             _log.info("sweep: %d of %d points to run on %s", len(pending), len(plan.points), label)
             try:
-                _execute(cluster.client, plan, pending, rows, out, retries, keep_runs, progress, on_result)
+                _execute(cluster, plan, pending, rows, out, retries, keep_runs, progress, on_result)
             except KeyboardInterrupt:
                 write_table(out, plan.keys, list(rows.values()))
                 write_json(out / DEFINITION, {**definition, "status": "interrupted", "cluster": label})
@@ -466,62 +330,31 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
                        startup, shutdown)
 
 
-def _execute(client: Any, plan: SweepPlan, pending: Sequence[Point], rows: dict[str, dict[str, Any]], out: Path,
+def _execute(cluster: Any, plan: SweepPlan, pending: Sequence[Point], rows: dict[str, dict[str, Any]], out: Path,
              retries: int, keep_runs: bool, progress: Any,
              on_result: Callable[[dict[str, Any]], None] | None) -> None:
-    """Submit the pending points and record each row as it comes (``rows`` is updated in place)."""
-    from distributed import as_completed
-
-    token = uuid.uuid4().hex[:8]
-    futures = []
+    """Run the pending points on ``cluster`` and record each row as it comes (``rows`` is updated in place)."""
     by_point = {p.point: p for p in plan.points}
-    try:
-        payloads = {sha: client.submit(fmu_payload, p.data, key=f"tentacle-fmu-{sha[:16]}-{token}", pure=False)
-                    for sha, p in plan.plants.items()}
-        for i, p in enumerate(pending):
-            task = point_task(plan, p)
-            futures.append(client.submit(run_point, task, payloads[p.plant], keep_runs, retries=retries,
-                                         key=f"tentacle-run-{p.run}-{p.point[:12]}-{token}", pure=False,
-                                         priority=len(pending) - i))  # in run order, as far as it goes
-        key_to_point = {f.key: p for f, p in zip(futures, pending, strict=True)}
-        done, last_write = 0, 0.0
-        progress(0.0)
-        # with_results: each result is fetched on its own, so a run rescheduled after a lost
-        # worker does not hold back the rows of the runs that finish meanwhile.
-        for fut, result in as_completed(futures, with_results=True, raise_errors=False):
-            p = key_to_point[fut.key]
-            row = _collect(result, p)
-            if keep_runs:
-                _save_kept(out, row, by_point[p.point].scenario)
-            rows[p.point] = row
-            done += 1
-            now = time.perf_counter()
-            # Every row as it comes; a big table at most once a second (and at the end).
-            if len(rows) < 2000 or now - last_write >= 1.0 or done == len(pending):
-                write_table(out, plan.keys, list(rows.values()))
-                last_write = now
-            fut.release()
-            progress.label = f"sweep {done}/{len(pending)}"
-            progress(done / len(pending))
-            if on_result is not None:
-                on_result(row)
-    except BaseException:
-        for f in futures:
-            f.cancel()
-        raise
+    done, last_write = 0, 0.0
 
+    def record(p: Point, row: dict[str, Any]) -> None:
+        nonlocal done, last_write
+        if keep_runs:
+            _save_kept(out, row, by_point[p.point].scenario)
+        rows[p.point] = row
+        done += 1
+        now = time.perf_counter()
+        # Every row as it comes; a big table at most once a second (and at the end).
+        if len(rows) < 2000 or now - last_write >= 1.0 or done == len(pending):
+            write_table(out, plan.keys, list(rows.values()))
+            last_write = now
+        progress.label = f"sweep {done}/{len(pending)}"
+        progress(done / len(pending))
+        if on_result is not None:
+            on_result(row)
 
-def _collect(result: Any, p: Point) -> dict[str, Any]:
-    """The row of a finished run; a task that erred, or was lost or cancelled, becomes a failed row."""
-    if isinstance(result, dict):
-        return result
-    if isinstance(result, tuple) and len(result) == 3 and isinstance(result[1], BaseException):
-        result = result[1]  # (type, exception, traceback) of a task that raised
-    text = f"{type(result).__name__}: {result}" if isinstance(result, BaseException) else repr(result)
-    if isinstance(result, BaseException) and type(result).__name__ == "CancelledError":
-        text = f"{text} (the scheduler lost or cancelled the run)"
-    return {"run": p.run, "point": p.point, **p.values, **dict.fromkeys(METRICS), "worker": "",
-            "status": "failed", "error": text}
+    progress(0.0)
+    cluster.run(plan, pending, keep_runs, retries, record)
 
 
 # -- the command -----------------------------------------------------------------------------

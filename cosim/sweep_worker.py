@@ -77,6 +77,8 @@ def point_task(plan: SweepPlan, p: Point) -> dict[str, Any]:
 #: progress, and each return takes the GIL, for which a thread waits up to the interpreter's switch interval
 #: (5 ms) while another thread runs Python (the metrics of its point); a cancel lands within these steps.
 WORKER_CHUNK_STEPS = 1024
+#: The names of a local cluster's worker threads: ``THREAD_PREFIX_N`` (:mod:`cosim.sweep_cluster`).
+THREAD_PREFIX = "tentacle-sweep"
 #: Each thread's assembled loop, ``.kept = (key, assembly)``; see :func:`worker_loop`.
 _WORKER_LOOP = threading.local()
 #: Held while a loop is assembled and while a run without the master's loop in C runs (see the module's doc).
@@ -234,18 +236,10 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
 
 
 def worker_label() -> str:
-    """``host:pid`` of this worker process, ``host:pid/thread N`` for a thread of a local cluster of threads."""
+    """``host:pid`` of this worker process, ``host:pid/thread N`` on the N-th thread of a local cluster of threads."""
     label = f"{socket.gethostname()}:{os.getpid()}"
-    thread = threading.current_thread()
-    if thread is threading.main_thread():
-        return label
-    try:
-        from distributed import get_worker
-
-        worker = get_worker()
-    except (ImportError, ValueError):  # not in a Dask task
-        return label
-    return f"{label}/thread {worker.name}" if str(worker.address).startswith("inproc://") else label
+    prefix, _, index = threading.current_thread().name.rpartition("_")
+    return f"{label}/thread {index}" if prefix == THREAD_PREFIX else label
 
 
 def import_toolchain() -> None:

@@ -314,6 +314,60 @@ def test_worker_threads_give_the_rows_of_runs_one_after_another(tmp_path, method
         assert auto.cluster == "local cluster of 2 worker processes" and auto.counts["ok"] == 4
 
 
+def test_worker_threads_are_primed_each_and_retry_environmental_errors(tmp_path, monkeypatch):
+    """Each worker thread assembles its loop before the runs; an OSError of a run is retried, then recorded."""
+    from cosim import sweep_cluster
+
+    plan = plan_sweep(None, ["object.m=0.8:1.4:3"], SHORT)
+    primed, calls = [], {}
+    real_prime, real_run = sweep_cluster.prime_worker, sweep_cluster.run_point
+
+    def prime(task, data):
+        primed.append(threading.current_thread().name)
+        real_prime(task, data)
+
+    def flaky(task, data, keep):  # run 0 fails once, run 2 every time
+        calls[task["run"]] = calls.get(task["run"], 0) + 1
+        if task["run"] == 2 or (task["run"] == 0 and calls[0] == 1):
+            raise OSError(f"disk full (attempt {calls[task['run']]})")
+        return real_run(task, data, keep)
+
+    monkeypatch.setattr(sweep_cluster, "prime_worker", prime)
+    monkeypatch.setattr(sweep_cluster, "run_point", flaky)
+    try:
+        report = run_sweep(plan, tmp_path / "s", workers=2, local_workers="threads", retries=1,
+                           show_progress=False, figure=False)
+    finally:
+        release_worker_loop()
+    assert sorted(primed) == ["tentacle-sweep_0", "tentacle-sweep_1"]
+    assert calls == {0: 2, 1: 1, 2: 2}
+    assert [r["status"] for r in report.rows] == ["ok", "ok", "failed"]
+    assert report.rows[2]["error"] == "OSError: disk full (attempt 2)"
+
+
+def test_an_interrupted_sweep_on_threads_keeps_its_finished_rows(tmp_path):
+    """Ctrl-C in the client (here: raised by the callback of the first row) ends the threads' runs; the rows
+    finished so far are written and the sweep is marked interrupted."""
+    plan = plan_sweep(None, ["object.m=0.8:1.4:6"], SHORT)
+    seen: list[dict] = []
+
+    def interrupt(row):
+        seen.append(row)
+        raise KeyboardInterrupt
+
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_sweep(plan, tmp_path / "s", workers=2, local_workers="threads", show_progress=False, figure=False,
+                      on_result=interrupt)
+    finally:
+        release_worker_loop()
+    assert not [t for t in threading.enumerate() if t.name.startswith(sweep_worker.THREAD_PREFIX)]
+    definition = json.loads((tmp_path / "s" / DEFINITION).read_text())
+    assert definition["status"] == "interrupted"
+    _, rows = read_table(tmp_path / "s")
+    assert [r["point"] for r in rows] == [seen[0]["point"]] and rows[0]["status"] == "ok"
+
+
 def test_a_run_on_a_worker_thread_ends_when_the_sweep_is_cancelled():
     """A thread cannot be killed: the client's cancel ends its run at the end of a chunk of the loop in C."""
     plan = plan_sweep(None, ["object.m=1.0"], ["controller.compare_conventional=false", "simulation.stop=60"])

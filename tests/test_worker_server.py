@@ -92,7 +92,7 @@ def test_worker_environment_caps_threads_without_importing_distributed_and_keeps
     import subprocess
 
     code = ("import sys, dask\n"
-            "from cosim.sweep import worker_environment\n"
+            "from cosim.sweep_cluster import worker_environment\n"
             "before = worker_environment(); assert 'distributed' not in sys.modules, 'distributed imported'\n"
             "import distributed\n"
             "assert worker_environment() == before, (worker_environment(), before)\n"
