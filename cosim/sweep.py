@@ -47,9 +47,10 @@ own process when the first point's loop runs in C (``auto``, the default):
 that loop releases the GIL, so the threads run their points in parallel. They
 are run by Dask's local threaded scheduler (:mod:`cosim.sweep_cluster`): no
 process is started and Dask's ``distributed`` is not imported, so the start-up
-is assembling the first point's loop in the client and in each thread (0.2-0.3 s
-on 2 cores, measured, against 0.6-0.8 s with ``distributed``'s in-process cluster
-and 0.7-1.2 s with processes). What a thread must not share with another is taken one at a
+is assembling the first point's loop in the client (one thread takes that loop
+over) and in each other thread (0.2-0.3 s on 2 cores on a loaded host, measured,
+against 0.6-0.8 s with ``distributed``'s in-process cluster and 0.7-1.2 s with
+processes). What a thread must not share with another is taken one at a
 time (:mod:`cosim.sweep_worker`), and the generated solvers keep their memory
 per thread (:func:`controllers.compiled.thread_local_statics`). Otherwise, or
 with ``--local-workers processes``, the workers are processes forked from a
@@ -114,12 +115,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cosim import sweep_worker
 from cosim.progress import status_logger
 from cosim.recorder import write_atomic, write_json
 from cosim.scenario import Scenario
 from cosim.sweep_cluster import CONNECT_TIMEOUT_S, LOCAL_WORKERS, open_cluster, worker_environment
 from cosim.sweep_figure import plot_sweep
-from cosim.sweep_plan import MAX_POINTS, Plant, Point, SweepError, SweepPlan, plan_sweep
+from cosim.sweep_plan import MAX_POINTS, Point, SweepError, SweepPlan, plan_sweep
 from cosim.sweep_table import (
     DEFINITION,
     FIGURE,
@@ -179,19 +181,21 @@ def _previous(out: Path, plan: SweepPlan) -> dict[str, dict[str, Any]]:
     return {r["point"]: r for r in rows}
 
 
-def _warm_up(point: Point, plant: Plant) -> bool:
-    """Assemble one point in the client: the controllers' C is then in the build cache for local workers.
+def _warm_up(plan: SweepPlan, point: Point) -> Any:
+    """Assemble ``point`` in the client: the controllers' C is then in the build cache for local workers.
 
-    Returns whether the point's loop runs in C (:meth:`cosim.master.Master.python_loop_reason`).
+    The loop is built on the copy of the FMU a worker of this machine uses
+    (:func:`cosim.sweep_worker.local_scenario`), so a worker thread can take it over
+    (:func:`cosim.sweep_worker.offer_loop`). None when the point cannot be assembled
+    (it fails on its worker too, and is recorded there).
     """
     from cosim.run import assemble
 
+    scn, path = sweep_worker.local_scenario(point_task(plan, point), plan.plants[point.plant].data)
     try:
-        asm = assemble(point.scenario, fmu_path=plant.path)
+        return assemble(scn, fmu_path=path)
     except (ValueError, TypeError, RuntimeError):
-        return False  # the point fails on its worker too, and is recorded there
-    asm.master.plant.close()
-    return asm.master.python_loop_reason() is None
+        return None
 
 
 def _save_kept(out: Path, row: dict[str, Any], scn: Scenario) -> None:
@@ -277,9 +281,14 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
             _log.info("sweep: connecting to %s (timeout %g s) ...", scheduler, connect_timeout)
             kind = "remote"
         else:  # the build cache warm for the local workers, and whether the loop runs in C, before they start
-            in_c = _warm_up(first, plan.plants[first.plant])
+            asm = _warm_up(plan, first)
             if kind == "auto":
-                kind = "threads" if in_c else "processes"
+                kind = "threads" if asm is not None and asm.master.python_loop_reason() is None else "processes"
+            if asm is not None and kind == "threads":  # one of the threads runs it
+                sweep_worker.offer_loop(point_task(plan, first), plan.plants[first.plant].data, asm)
+            elif asm is not None:
+                asm.master.plant.close()
+            del asm
         n_local = min(workers or os.cpu_count() or 1, len(pending)) if not scheduler else workers
         cluster = open_cluster(scheduler, n_local, connect_timeout, kind)
         label = cluster.label

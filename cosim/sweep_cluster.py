@@ -93,6 +93,7 @@ class LocalThreads:
         try:
             self._pool.shutdown(wait=True, cancel_futures=True)
         finally:
+            sweep_worker.withdraw_offer()
             sweep_worker.allow_thread_runs()
 
 

@@ -83,6 +83,9 @@ THREAD_PREFIX = "tentacle-sweep"
 _WORKER_LOOP = threading.local()
 #: Held while a loop is assembled and while a run without the master's loop in C runs (see the module's doc).
 _EXCLUSIVE = threading.Lock()
+#: A loop assembled by the client, ``(key, assembly)``, for the first thread that needs it (:func:`offer_loop`).
+_SPARE: tuple[str, Any] | None = None
+_SPARE_LOCK = threading.Lock()
 #: Set by the client of a local cluster of threads when the sweep stops: the threads' runs end at their next
 #: chunk (a thread cannot be killed as a process can).
 _CANCELLED = threading.Event()
@@ -130,7 +133,10 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
 
     key = _loop_key(scn, path)
     kept = getattr(_WORKER_LOOP, "kept", None)
-    if kept is not None and kept[0] == key:
+    if kept is None or kept[0] != key:
+        kept = _take_spare(key)
+        _WORKER_LOOP.kept = kept
+    if kept is not None:
         return with_plant_parameters(kept[1], scn)
     _WORKER_LOOP.kept = None  # the old loop goes before the new one is built (its plant holds a library)
     with _EXCLUSIVE:
@@ -138,6 +144,31 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     asm.master.chunk_steps = WORKER_CHUNK_STEPS
     _WORKER_LOOP.kept = (key, asm)
     return asm
+
+
+def offer_loop(task: Mapping[str, Any], fmu_data: bytes, asm: Any) -> None:
+    """Give ``asm``, assembled for ``task`` on this process's copy of the FMU (:func:`local_scenario`), to the
+    first thread of this process that needs that loop (the sweep's client assembled it to warm the build
+    cache: a worker thread then assembles one loop less in the start-up). It replaces an earlier offer."""
+    global _SPARE
+    scn, path = local_scenario(task, fmu_data)
+    asm.master.chunk_steps = WORKER_CHUNK_STEPS
+    with _SPARE_LOCK:
+        _SPARE = (_loop_key(scn, path), asm)
+
+
+def withdraw_offer() -> None:
+    """Drop the loop :func:`offer_loop` gave, if no thread took it (the sweep is over)."""
+    global _SPARE
+    with _SPARE_LOCK:
+        _SPARE = None
+
+
+def _take_spare(key: str) -> tuple[str, Any] | None:
+    global _SPARE
+    with _SPARE_LOCK:
+        spare, _SPARE = (_SPARE, None) if _SPARE is not None and _SPARE[0] == key else (None, _SPARE)
+    return spare
 
 
 def _every_block_native(asm: Any) -> bool:
@@ -152,14 +183,14 @@ def prime_worker(task: Mapping[str, Any], fmu_data: bytes) -> None:
 
     A point that cannot be assembled is left to its run, which records the error.
     """
-    scn, path = _local_scenario(task, fmu_data)
+    scn, path = local_scenario(task, fmu_data)
     try:
         worker_loop(scn, path)
     except (ValueError, TypeError, RuntimeError):
         release_worker_loop()
 
 
-def _local_scenario(task: Mapping[str, Any], fmu_data: bytes) -> tuple[Scenario, Path]:
+def local_scenario(task: Mapping[str, Any], fmu_data: bytes) -> tuple[Scenario, Path]:
     """The scenario of ``task`` with ``plant.fmu`` at this machine's copy of the shipped FMU, and that copy."""
     path = local_fmu(fmu_data, task["fmu_sha256"], task["fmu_name"])
     data = copy.deepcopy(dict(task["scenario"]))
@@ -168,8 +199,9 @@ def _local_scenario(task: Mapping[str, Any], fmu_data: bytes) -> tuple[Scenario,
 
 
 def release_worker_loop() -> None:
-    """Drop this thread's kept loop (the next point builds a new one)."""
+    """Drop this thread's kept loop and the client's offered one (the next point builds a new one)."""
     _WORKER_LOOP.kept = None
+    withdraw_offer()
 
 
 def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> dict[str, Any]:
@@ -205,7 +237,7 @@ def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> d
     row: dict[str, Any] = {"run": task["run"], "point": task["point"], **task["values"],
                            "worker": worker_label(), "error": ""}
     row.update(dict.fromkeys(METRICS))
-    scn, path = _local_scenario(task, fmu_data)
+    scn, path = local_scenario(task, fmu_data)
     try:
         asm = worker_loop(scn, path)
         label, stop = f"run {task['run']}", _Cancel()

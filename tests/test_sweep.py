@@ -315,11 +315,14 @@ def test_worker_threads_give_the_rows_of_runs_one_after_another(tmp_path, method
 
 
 def test_worker_threads_are_primed_each_and_retry_environmental_errors(tmp_path, monkeypatch):
-    """Each worker thread assembles its loop before the runs; an OSError of a run is retried, then recorded."""
-    from cosim import sweep_cluster
+    """Each worker thread has its loop before the runs, one of them the loop the client assembled to warm the
+    build cache; an OSError of a run is retried (on a loop built anew), then recorded."""
+    from cosim import run, sweep_cluster
 
     plan = plan_sweep(None, ["object.m=0.8:1.4:3"], SHORT)
-    primed, calls = [], {}
+    primed, calls, assembled = [], {}, []
+    real_assemble = run.assemble
+    monkeypatch.setattr(run, "assemble", lambda *a, **k: (assembled.append(1), real_assemble(*a, **k))[1])
     real_prime, real_run = sweep_cluster.prime_worker, sweep_cluster.run_point
 
     def prime(task, data):
@@ -327,6 +330,7 @@ def test_worker_threads_are_primed_each_and_retry_environmental_errors(tmp_path,
         real_prime(task, data)
 
     def flaky(task, data, keep):  # run 0 fails once, run 2 every time
+        calls.setdefault("assembled before the runs", len(assembled))
         calls[task["run"]] = calls.get(task["run"], 0) + 1
         if task["run"] == 2 or (task["run"] == 0 and calls[0] == 1):
             raise OSError(f"disk full (attempt {calls[task['run']]})")
@@ -340,7 +344,8 @@ def test_worker_threads_are_primed_each_and_retry_environmental_errors(tmp_path,
     finally:
         release_worker_loop()
     assert sorted(primed) == ["tentacle-sweep_0", "tentacle-sweep_1"]
-    assert calls == {0: 2, 1: 1, 2: 2}
+    # The client's loop (taken by a thread) and the other thread's; the retries build theirs.
+    assert calls == {"assembled before the runs": 2, 0: 2, 1: 1, 2: 2}
     assert [r["status"] for r in report.rows] == ["ok", "ok", "failed"]
     assert report.rows[2]["error"] == "OSError: disk full (attempt 2)"
 
