@@ -30,10 +30,13 @@ Geometry conventions as in :mod:`controllers.trajectory`: absolute angles,
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -337,6 +340,42 @@ def _min_pair_distance(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np
     return best
 
 
+_CLEARANCE_SOURCE = Path(__file__).with_name("c") / "clearance.c"
+
+
+@functools.cache
+def _clearance_library(root: Path) -> ctypes.CDLL | None:
+    """``controllers/c/clearance.c`` compiled into the build cache at ``root``; None when it cannot be built."""
+    from fmu_plant.cache import BuildError, CacheError, cached_library
+
+    try:
+        lib = ctypes.CDLL(str(cached_library("functions", "clearance", [_CLEARANCE_SOURCE],
+                                             extra_flags=("-ffp-contract=off",), key_parts=["clearance-v1"])))
+    except (BuildError, CacheError, OSError):
+        return None
+    p, n = ctypes.c_void_p, ctypes.c_int64
+    lib.min_pair_distance.restype = ctypes.c_double
+    lib.min_pair_distance.argtypes = [p, p, p, p, n, n, p, p, n, p]
+    return lib
+
+
+def _pair_minimum(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], i: np.ndarray,
+                  k: np.ndarray, delta: float) -> float:
+    """:func:`_min_pair_distance`, in C where it is built: the same double, by another pruning (a lower bound of
+    each pair's distance carried from row to row, ``controllers/c/clearance.c``)."""
+    from fmu_plant.cache import cache_root
+
+    lib = _clearance_library(cache_root())
+    if lib is None:
+        return _min_pair_distance(a, b, i, k, delta)
+    i, k = np.ascontiguousarray(i, dtype=np.int64), np.ascontiguousarray(k, dtype=np.int64)
+    (ax, az), (bx, bz) = (tuple(np.ascontiguousarray(c, dtype=np.float64) for c in chain) for chain in (a, b))
+    joints, rows = ax.shape
+    work = np.empty(len(i) + 2 * joints)
+    return float(lib.min_pair_distance(ax.ctypes.data, az.ctypes.data, bx.ctypes.data, bz.ctypes.data, joints, rows,
+                                       i.ctypes.data, k.ctypes.data, len(i), work.ctypes.data))
+
+
 def min_clearances(q: np.ndarray, bases: np.ndarray, delta: float) -> tuple[float, float]:
     """The least :func:`self_clearance` and :func:`arm_distance` over a path ``q`` of shape ``(T, n_arms, n)`` (m).
 
@@ -357,8 +396,8 @@ def min_clearances(q: np.ndarray, bases: np.ndarray, delta: float) -> tuple[floa
     apart = k >= i + 2
     clearance = math.inf
     if apart.any():
-        clearance = min(_min_pair_distance(c, c, i[apart], k[apart], delta) for c in joints)
-    arms = min((_min_pair_distance(joints[a], joints[c], i, k, delta)
+        clearance = min(_pair_minimum(c, c, i[apart], k[apart], delta) for c in joints)
+    arms = min((_pair_minimum(joints[a], joints[c], i, k, delta)
                 for a in range(n_arms) for c in range(a + 1, n_arms)), default=math.inf)
     return clearance, arms
 

@@ -129,3 +129,21 @@ def test_posture_metrics_of_a_diverged_run_are_those_of_its_finite_rows(rows):
     want = posture_metrics(names, data[:-1], spec)
     assert got == want
     assert all(v is not None and math.isfinite(v) for v in got.values())
+
+
+def test_the_compiled_minimum_is_the_numpy_one_exactly():
+    """controllers/c/clearance.c against the numpy branch and bound it stands in for: the same doubles."""
+    from controllers import layout
+    from fmu_plant.cache import cache_root
+
+    assert layout._clearance_library(cache_root()) is not None, "expected the C minimum to build here"
+    rng = np.random.default_rng(11)
+    n = 7
+    i, k = (g.ravel() for g in np.indices((n, n)))
+    for q in (_smooth_path(rng, 3000), _smooth_path(rng, 129) * 1.7, rng.uniform(-1.0, 4.0, (257, 2, 7)),
+              _smooth_path(rng, 1)):
+        chains = [layout._joints_xz(q[:, j], BASES[j], DELTA) for j in range(2)]
+        apart = k >= i + 2
+        for a, b, ii, kk in ((chains[0], chains[0], i[apart], k[apart]), (chains[1], chains[1], i[apart], k[apart]),
+                             (chains[0], chains[1], i, k)):
+            assert layout._pair_minimum(a, b, ii, kk, DELTA) == layout._min_pair_distance(a, b, ii, kk, DELTA)
