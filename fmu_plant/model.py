@@ -330,7 +330,20 @@ class PlantModel:
         yvec = self._output_vector(tip_out, lam, energy, G)
         opts = {"cse": True}
         self.rhs = ca.Function("tp_rhs", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"], opts)
-        self.outputs = ca.Function("tp_out", [x, u, p], [yvec], ["x", "u", "p"], ["y"], opts)
+        self._rhs_trig = None
+        if isinstance(x, ca.SX):
+            # The same expressions with the sine and cosine of every angle as a first output, which the callers
+            # leave unused: CasADi orders the operations by a depth-first search of the outputs in turn, so the
+            # generated C then computes sin q and cos q of each angle one after the other, which the C compiler
+            # fuses into one sincos call (scattered through the code, half of the pairs were two calls; sin and
+            # cos are half of a plant step's time). The values are those of the plain functions, bit for bit.
+            trig = _trig_first(ca.vertcat(y_pos[: spec.n_q], y_pos[spec.n_q + 2]))
+            self._rhs_trig = ca.Function("tp_rhs_trig", [x, u, p], [trig, xdot], opts)
+            outputs_trig = ca.Function("tp_out_trig", [x, u, p], [trig, yvec], opts)
+            X, U, P = (ca.MX.sym(name, v.shape[0]) for name, v in (("x", x), ("u", u), ("p", p)))
+            self.outputs = ca.Function("tp_out", [X, U, P], [outputs_trig(X, U, P)[1]], ["x", "u", "p"], ["y"])
+        else:
+            self.outputs = ca.Function("tp_out", [x, u, p], [yvec], ["x", "u", "p"], ["y"], opts)
         z = ca.vertcat(x, u)
         sym = type(x)
         dx, du = sym.sym("dx", x.shape[0]), sym.sym("du", u.shape[0])
@@ -350,7 +363,10 @@ class PlantModel:
         U = ca.MX.sym("u", u.shape[0])
         P = ca.MX.sym("p", p.shape[0])
         H = ca.MX.sym("h")
-        f = self.rhs
+        if self._rhs_trig is None:
+            f = self.rhs
+        else:
+            f = lambda *args: self._rhs_trig(*args)[1]  # noqa: E731
         k1 = f(X, U, P)
         k2 = f(X + H / 2 * k1, U, P)
         k3 = f(X + H / 2 * k2, U, P)
@@ -433,6 +449,11 @@ class PlantModel:
 RADAU_NEWTON_ITERATIONS = 4
 UNROLL_LIMIT = 12  # elements per arm up to which the distributed inertia is factorized in unrolled SX
 INIT_NEWTON_ITERATIONS = 12
+
+
+def _trig_first(angles: ca.SX) -> ca.SX:
+    """``sin`` and ``cos`` of every angle, interleaved (CSE merges them with the model's own)."""
+    return ca.vertcat(*[f(angles[i]) for i in range(angles.shape[0]) for f in (ca.sin, ca.cos)])
 
 
 def _tip_mx(P: ca.MX, index: dict[str, int], j: int, q: ca.MX) -> ca.MX:
