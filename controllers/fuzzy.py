@@ -267,10 +267,20 @@ def _memberships(x: Any, ops: _Ops) -> list[Any]:
 
 
 def _fire(table: RuleTable, mu_e: Sequence[Any], mu_de: Sequence[Any], ops: _Ops) -> list[Any]:
-    """Clip level of each output set: max over its rules of min(mu_de, mu_e)."""
-    levels: list[Any] = [None] * len(table.outputs)
+    """Clip level of each output set: max over its rules of min(mu_de, mu_e).
+
+    The rules of one row and one output share their ``min``:
+    ``max(min(d, e1), min(d, e2)) = min(d, max(e1, e2))``, exact for min and max
+    (each returns one of its operands), so the levels are those of the rule by
+    rule evaluation, with Table 1's 45 and Table 2's 48 min/max at 37 and 33.
+    """
+    grouped: dict[tuple[int, int], Any] = {}  # (output, row) -> max of the row's mu_e for that output
     for r, c, k in table.rules:
-        w = ops.fmin(mu_de[r], mu_e[c])
+        e = grouped.get((k, r))
+        grouped[(k, r)] = mu_e[c] if e is None else ops.fmax(e, mu_e[c])
+    levels: list[Any] = [None] * len(table.outputs)
+    for (k, r), e in grouped.items():
+        w = ops.fmin(mu_de[r], e)
         levels[k] = w if levels[k] is None else ops.fmax(levels[k], w)
     return [0.0 * mu_e[0] if lv is None else lv for lv in levels]
 
