@@ -48,29 +48,38 @@ def _trajectory(blk: TrajectoryBlock) -> Step:
 def _force(blk: ForceDistribution) -> Step:
     """The certified solve with its warm start (x and multipliers), retry and classification, in plain Python.
 
-    The solve is the interpreted CasADi function (not the generated C); everything around it follows the module
-    docstring of force_distribution, independently of compiled_step_function.
+    The solves are the interpreted CasADi functions (not the generated C): the closed form where it applies, and
+    where it does not certify its point the iterative solve; everything around them follows the module docstring
+    of force_distribution, independently of compiled_step_function.
     """
-    from controllers.force_distribution import compiled_solve_function
+    from controllers.force_distribution import (
+        closed_form_applies,
+        closed_form_solve_function,
+        compiled_solve_function,
+    )
 
     cfg, n_x, n_g = blk.config, blk.problem.n_x, blk.problem.n_g
     solve = compiled_solve_function(cfg, blk.problem)
+    closed = closed_form_solve_function(cfg, blk.problem) if closed_form_applies(cfg) else None
     i_feas = 2 * n_x + n_g
     start = np.zeros(2 * n_x + n_g)  # x0, lam_x0, lam_g0
     warm = [False]
 
-    def attempt(params: tuple[float, ...]) -> tuple[np.ndarray, Status]:
-        w = np.asarray(solve(np.concatenate([params, start]))).ravel()
+    def classify(w: np.ndarray) -> Status:
         feas, kkt, total = w[i_feas], w[i_feas + 1], w[i_feas + 2]
-        x = w[:n_x]
         if not total < math.inf:
-            status = Status.FAILED
-        elif feas > cfg.feas_tol:
-            status = Status.INFEASIBLE
-        elif kkt <= cfg.opt_tol:
-            status = Status.OPTIMAL
-        else:
-            status = Status.FAILED
+            return Status.FAILED
+        if feas > cfg.feas_tol:
+            return Status.INFEASIBLE
+        return Status.OPTIMAL if kkt <= cfg.opt_tol else Status.FAILED
+
+    def attempt(params: tuple[float, ...]) -> tuple[np.ndarray, Status]:
+        z = np.concatenate([params, start])
+        w = None if closed is None else np.asarray(closed(z)).ravel()
+        if w is None or classify(w) is not Status.OPTIMAL:
+            w = np.asarray(solve(z)).ravel()
+        status = classify(w)
+        x = w[:n_x]
         warm[0] = status is Status.OPTIMAL and cfg.warm_start
         start[:] = w[:i_feas] if warm[0] else 0.0
         if status is Status.FAILED and not np.all(np.isfinite(x)):
