@@ -32,6 +32,8 @@ from controllers.force_distribution import (
     Status,
     _Constants,
     _kkt_violation,
+    closed_form_applies,
+    closed_form_solve_function,
     constraint_violation,
     force_output_names,
 )
@@ -240,6 +242,32 @@ def test_quadratic_matches_enumeration(paper_quadratic, demands, method):
         assert reference_violation(paper_quadratic, forces, phi, acc, mass, inertia) <= FEAS_TOL
         worst = max(worst, float(np.max(np.abs(forces - ref))))
     assert worst <= FORCE_TOL
+
+
+def test_closed_form_alone_certifies_the_feasible_and_rejects_the_infeasible(paper_quadratic, demands):
+    """The compiled path's closed form by itself: every feasible demand certified at the optimum, no infeasible one.
+
+    (It is only a shortcut: the iterative solve takes over where it is not certified, so the
+    compiled path's own tests cannot tell whether it is used.)
+    """
+    feasible, infeasible = demands
+    assert closed_form_applies(paper_quadratic)
+    assert not closed_form_applies(ForceDistributionConfig(objective="linear", linear_weights=PAPER_LINEAR_C))
+    assert not closed_form_applies(ForceDistributionConfig(**K3))
+    solve = closed_form_solve_function(paper_quadratic)
+    n_x, n_g = 4, 7
+    start = np.zeros(2 * n_x + n_g)
+    worst = 0.0
+    for phi, acc, mass, inertia in feasible:
+        w = np.asarray(solve(np.concatenate([[phi, *acc, mass, inertia], start]))).ravel()
+        feas, kkt = w[2 * n_x + n_g], w[2 * n_x + n_g + 1]
+        assert feas <= paper_quadratic.feas_tol and kkt <= paper_quadratic.opt_tol, (phi, acc, mass)
+        ref = reference_qp(paper_quadratic, phi, acc, mass, inertia)
+        worst = max(worst, float(np.max(np.abs(w[:n_x].reshape(2, 2) - ref))))
+    assert worst <= FORCE_TOL
+    for phi, acc, mass, inertia in infeasible:
+        w = np.asarray(solve(np.concatenate([[phi, *acc, mass, inertia], start]))).ravel()
+        assert w[2 * n_x + n_g] > paper_quadratic.feas_tol
 
 
 @pytest.mark.parametrize("method", METHODS)
