@@ -373,16 +373,22 @@ def test_an_interrupted_sweep_on_threads_keeps_its_finished_rows(tmp_path):
     assert [r["point"] for r in rows] == [seen[0]["point"]] and rows[0]["status"] == "ok"
 
 
-def test_a_run_on_a_worker_thread_ends_when_the_sweep_is_cancelled():
-    """A thread cannot be killed: the client's cancel ends its run at the end of a chunk of the loop in C."""
+def test_a_run_on_a_worker_thread_ends_when_the_sweep_is_cancelled(monkeypatch):
+    """A thread cannot be killed: the client's cancel ends its run at the end of a chunk of the loop in C.
+
+    The cancel comes once the run has asked for it once (at its first row), and long before the run could
+    end (60 s simulated take 0.6 s or more): the run then ends at a later chunk, having simulated some time."""
     plan = plan_sweep(None, ["object.m=1.0"], ["controller.compare_conventional=false", "simulation.stop=60"])
     p = plan.points[0]
     rows: list[dict] = []
+    started = threading.Event()
+    real_check = sweep_worker._Cancel.check
+    monkeypatch.setattr(sweep_worker._Cancel, "check", lambda self: (started.set(), real_check(self))[1])
     worker = threading.Thread(target=lambda: rows.append(run_point(point_task(plan, p), plan.plants[p.plant].data)))
     sweep_worker.allow_thread_runs()
     try:
         worker.start()
-        time.sleep(1.0)
+        assert started.wait(timeout=60)
         sweep_worker.cancel_thread_runs()
         worker.join(timeout=10)
     finally:
