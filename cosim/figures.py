@@ -16,8 +16,10 @@ import matplotlib
 import matplotlib.ticker
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 from cosim.progress import shown_path, status_logger  # noqa: E402
@@ -27,8 +29,8 @@ _log = status_logger(__name__)
 
 
 def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tuple[float, float, float, float],
-              gaps: tuple[float, float] = (0.0, 0.0), **kw: Any) -> tuple[plt.Figure, Any]:
-    """``plt.subplots`` with fixed margins and gaps in inches, in place of a layout engine.
+              gaps: tuple[float, float] = (0.0, 0.0), **kw: Any) -> tuple[Figure, Any]:
+    """``Figure.subplots`` with fixed margins and gaps in inches, in place of a layout engine.
 
     ``margins`` = (left, right, bottom, top) and ``gaps`` = (between columns, between
     rows) make room for the tick labels, axis labels and titles. Fixed, they cost
@@ -39,8 +41,9 @@ def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tup
     axes do not have there (the label tests check it); it cost 16-24 % of a
     figure's CPU time (measured), for byte-identical PNGs.
     """
-    with plt.rc_context({"axes.titley": 1.0}):
-        fig, axes = plt.subplots(nrows, ncols, figsize=figsize, **kw)
+    fig = _figure(figsize)
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        axes = fig.subplots(nrows, ncols, **kw)
     (w, h), (left, right, bottom, top), (gap_x, gap_y) = figsize, margins, gaps
     axes_w = (w - left - right - (ncols - 1) * gap_x) / ncols
     axes_h = (h - bottom - top - (nrows - 1) * gap_y) / nrows
@@ -49,12 +52,40 @@ def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tup
     return fig, axes
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A figure of ``figsize`` inches on an Agg canvas, outside pyplot's registry (nothing to close)."""
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+#: The resolution of the PNGs (dots per inch).
+PNG_DPI = 110
+
+#: zlib's level for the PNGs: 3 writes them in half the time of Pillow's default 6, 5 % larger (measured).
+PNG_COMPRESS_LEVEL = 3
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    """Render ``fig`` at :data:`PNG_DPI` into the PNG ``path`` (written atomically); ``path``.
+
+    What ``savefig`` writes, pixel for pixel and with its metadata, but as RGB
+    where every pixel is opaque (the figures' white background): the alpha
+    channel of 255s cost a quarter of the encoding. Fixed margins (:func:`_subplots`):
+    no layout or "tight" pass.
+    """
+    from PIL import Image, PngImagePlugin
+
     from cosim.recorder import write_atomic
 
+    fig.set_dpi(PNG_DPI)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    image = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if rgba[..., 3].min() == 255 else rgba)
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
     buffer = io.BytesIO()
-    fig.savefig(buffer, dpi=110)  # fixed margins (_subplots): no layout or "tight" pass
-    plt.close(fig)
+    image.save(buffer, format="png", dpi=(PNG_DPI, PNG_DPI), pnginfo=info, compress_level=PNG_COMPRESS_LEVEL)
     write_atomic(path, buffer.getvalue())
     _log.info("wrote %s", shown_path(path))
     return path
@@ -90,7 +121,7 @@ def _limits(*arrays: np.ndarray, include: tuple[float, ...] = (), pad: float = 0
     return lo - pad * span, hi + pad * span
 
 
-def _plain_ticks(ax: plt.Axes) -> None:
+def _plain_ticks(ax: Axes) -> None:
     """No offset ('1e-5+1') on either axis: ticks read as the values."""
     for axis in (ax.xaxis, ax.yaxis):
         fmt = axis.get_major_formatter()
@@ -98,7 +129,7 @@ def _plain_ticks(ax: plt.Axes) -> None:
             fmt.set_useOffset(False)
 
 
-def gain_figure(r: Results) -> plt.Figure:
+def gain_figure(r: Results) -> Figure:
     """Fig. 8: the scheduled gain k_i^j: the start-up (where it goes from v1 to v2) and the whole run."""
     j, i = followed_element(r.meta)
     k = r[f"controller.arm{j}.k[{i}]"]
@@ -139,7 +170,7 @@ def fig_gain(r: Results, out: Path) -> Path:
     return _save(gain_figure(r), out / "fig08_gain_k.png")
 
 
-def errors_figure(r: Results) -> plt.Figure:
+def errors_figure(r: Results) -> Figure:
     """Fig. 9: e and de of the followed element, whole run and, on their own scales, after reaching."""
     j, i = followed_element(r.meta)
     e = r[f"controller.arm{j}.e[{i}]"] * 1e3
@@ -189,7 +220,7 @@ ZOOM_SPREAD = 6.0
 
 
 def phase_figure(r: Results, label: str, number: int,
-                 limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> plt.Figure:
+                 limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> Figure:
     """Figs. 10 and 11: the (e, de) trajectory with both switching lines, and a zoom on them.
 
     Left: the (e, de) plane at ``limits`` (shared by Figs. 10 and 11 when both runs exist), with
@@ -253,7 +284,7 @@ def _object_error(r: Results) -> np.ndarray:
     return np.hypot(r["plant.object.x"] - r["trajectory.object.x_d"], r["plant.object.z"] - r["trajectory.object.z_d"])
 
 
-def object_path_figure(r: Results, baseline: Results | None = None) -> plt.Figure:
+def object_path_figure(r: Results, baseline: Results | None = None) -> Figure:
     """Fig. 12: desired and actual path of the object centre, and the error, with the conventional baseline."""
     runs = [(r, str(r.meta.get("controller", "run")), "tab:blue", 1.2)]
     if baseline is not None:
@@ -302,7 +333,7 @@ def fig_object_path(r: Results, out: Path, baseline: Results | None = None) -> P
     return _save(object_path_figure(r, baseline), out / "fig12_object_path.png")
 
 
-def forces_figure(r: Results) -> plt.Figure:
+def forces_figure(r: Results) -> Figure:
     """Contact forces (actual and distributed): the start-up and, on the scale after it, the whole run."""
     n_arms = int(r.meta.get("n_arms", 2))
     f_max = float(r.meta.get("f_max", 50.0))
@@ -365,7 +396,7 @@ def fig_forces(r: Results, out: Path) -> Path:
     return _save(forces_figure(r), out / "forces.png")
 
 
-def mass_estimate_figure(r: Results) -> plt.Figure:
+def mass_estimate_figure(r: Results) -> Figure:
     """The load-mass estimate against the true and the nominal mass, and its deviation in grams."""
     m = r[MASS_ESTIMATE]
     true, nominal = r.meta.get("true_mass_kg"), r.meta.get("nominal_mass_kg")
@@ -421,7 +452,7 @@ class AnimationFrames:
         self.artists, self.draw, self.count = artists, draw, count
 
 
-def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, AnimationFrames]:
+def animation_figure(r: Results, frames: int = 80) -> tuple[Figure, AnimationFrames]:
     """The arms and the object over the run: arms labelled at their bases, axes cropped to what moves."""
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
@@ -439,7 +470,7 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, Animatio
     ax_h = ax_w * (hi[1] - lo[1]) / (hi[0] - lo[0])
     left, bottom, top, right = 0.75, 0.55, 0.6, 0.15
     fig_w, fig_h = ax_w + left + right, ax_h + bottom + top
-    fig = plt.figure(figsize=(fig_w, fig_h))
+    fig = _figure((fig_w, fig_h))
     ax = fig.add_axes((left / fig_w, bottom / fig_h, ax_w / fig_w, ax_h / fig_h))
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -547,31 +578,28 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
     from matplotlib.text import Annotation
 
     fig, anim = animation_figure(r, frames)
-    try:
-        labels = [a for a in anim.artists if isinstance(a, Annotation)]
-        moving = [a for a in anim.artists if not isinstance(a, Annotation)]
-        for artist in anim.artists:
-            artist.set_animated(True)
-        canvas = fig.canvas
-        canvas.draw()
-        background = canvas.copy_from_bbox(fig.bbox)
-        still_rgba = np.asarray(canvas.buffer_rgba()).copy()
-        renderer = canvas.get_renderer()
-        for label in labels:
-            fig.draw_artist(label)
-        label_boxes = [canvas.copy_from_bbox(label.get_bbox_patch().get_window_extent(renderer).padded(1))
-                       for label in labels]
-        rgba_frames = []  # each pixel as one uint32 (R, G, B, A bytes): a frame compares in one pass
-        for f in range(anim.count):
-            canvas.restore_region(background)
-            anim.draw(f)
-            for artist in moving:
-                fig.draw_artist(artist)
-            for box in label_boxes:
-                canvas.restore_region(box)
-            rgba_frames.append(_packed(canvas.buffer_rgba()))
-    finally:
-        plt.close(fig)
+    labels = [a for a in anim.artists if isinstance(a, Annotation)]
+    moving = [a for a in anim.artists if not isinstance(a, Annotation)]
+    for artist in anim.artists:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    still_rgba = np.asarray(canvas.buffer_rgba()).copy()
+    renderer = canvas.get_renderer()
+    for label in labels:
+        fig.draw_artist(label)
+    label_boxes = [canvas.copy_from_bbox(label.get_bbox_patch().get_window_extent(renderer).padded(1))
+                   for label in labels]
+    rgba_frames = []  # each pixel as one uint32 (R, G, B, A bytes): a frame compares in one pass
+    for f in range(anim.count):
+        canvas.restore_region(background)
+        anim.draw(f)
+        for artist in moving:
+            fig.draw_artist(artist)
+        for box in label_boxes:
+            canvas.restore_region(box)
+        rgba_frames.append(_packed(canvas.buffer_rgba()))
     rgb = [_unpacked(rgba_frames[k]) for k in (0, len(rgba_frames) // 2, -1)]
     palette = _gif_palette(rgb)
     lookup = _PaletteLookup(palette)
