@@ -20,6 +20,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.mathtext import MathTextParser  # noqa: E402
 
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 from cosim.progress import shown_path, status_logger  # noqa: E402
@@ -65,6 +66,10 @@ PNG_DPI = 110
 #: zlib's level for the PNGs: 3 writes them in half the time of Pillow's default 6, 5 % larger (measured).
 PNG_COMPRESS_LEVEL = 3
 
+#: The formulas of every figure this process saves, parsed once: a renderer's own parser (one per figure)
+#: parses each label again, 5-10 ms each (Figs. 10 and 11 share their seven; Fig. 9 two of them).
+_MATHTEXT = MathTextParser("path")  # what RendererAgg makes its own of
+
 
 def _save(fig: Figure, path: Path) -> Path:
     """Render ``fig`` at :data:`PNG_DPI` into the PNG ``path`` (written atomically); ``path``.
@@ -79,6 +84,7 @@ def _save(fig: Figure, path: Path) -> Path:
     from cosim.recorder import write_atomic
 
     fig.set_dpi(PNG_DPI)
+    fig.canvas.get_renderer().mathtext_parser = _MATHTEXT  # the renderer draw() takes: same size and dpi
     fig.canvas.draw()
     rgba = np.asarray(fig.canvas.buffer_rgba())
     image = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if rgba[..., 3].min() == 255 else rgba)

@@ -96,6 +96,27 @@ def test_every_figure_of_the_default_run_is_written(paper_run):
     assert len(rendering.render_all(paper_run, with_animation=False)) == 6
 
 
+def test_a_saved_figure_is_what_savefig_draws_and_its_formulas_are_parsed_once(paper_run, tmp_path):
+    import io
+
+    from matplotlib.mathtext import MathTextParser
+    from PIL import Image
+
+    main, base = _results(paper_run)
+    limits = figures.phase_limits(main, base)
+    path = figures.fig_phase(main, tmp_path, "DSMC", "a.png", 11, limits)
+    reference = io.BytesIO()
+    figures.phase_figure(main, "DSMC", 11, limits).savefig(reference, dpi=figures.PNG_DPI)
+    saved, drawn = Image.open(path), Image.open(reference)
+    assert saved.info["dpi"] == pytest.approx(drawn.info["dpi"]) and saved.text == drawn.text
+    assert np.array_equal(np.asarray(saved.convert("RGBA")), np.asarray(drawn.convert("RGBA")))
+    # the same figure again (Fig. 10 has Fig. 11's labels): every formula comes from the process's parses
+    misses = MathTextParser._parse_cached.cache_info().misses
+    figures.fig_phase(main, tmp_path, "DSMC", "b.png", 11, limits)
+    assert MathTextParser._parse_cached.cache_info().misses == misses
+    assert Image.open(tmp_path / "b.png").tobytes() == saved.tobytes()
+
+
 def test_no_figure_of_a_run_has_overlapping_or_clipped_labels(paper_run, estimated_run):
     main, base = _results(paper_run)
     limits = figures.phase_limits(main, base)
