@@ -442,13 +442,19 @@ def fig_mass_estimate(r: Results, out: Path) -> Path:
     return _save(mass_estimate_figure(r), out / "mass_estimate.png")
 
 
-def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
+def _arm_frames(r: Results, j: int, rows: np.ndarray) -> np.ndarray:
+    """The base and element ends of arm ``j`` at the samples ``rows``: shape ``(len(rows), n_segments + 1, 2)``."""
     n = int(r.meta.get("n_segments", 7))
     delta = float(r.meta.get("delta", 0.06))
-    base = np.array(r.meta.get("bases", [[0.0, 0.0]] * 4)[j - 1])
-    q = np.array([r[f"plant.arm{j}.q[{i}]"][k] for i in range(1, n + 1)])
-    steps = delta * np.stack([np.cos(q), np.sin(q)], axis=1)
-    return np.vstack([base, base + np.cumsum(steps, axis=0)])
+    base = np.array(r.meta.get("bases", [[0.0, 0.0]] * 4)[j - 1], dtype=float)
+    q = np.stack([r[f"plant.arm{j}.q[{i}]"][rows] for i in range(1, n + 1)], axis=1)
+    ends = base + np.cumsum(delta * np.stack([np.cos(q), np.sin(q)], axis=2), axis=1)
+    return np.concatenate([np.broadcast_to(base, (len(rows), 1, 2)), ends], axis=1)
+
+
+def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
+    """The base and element ends of arm ``j`` at the sample ``k``: shape ``(n_segments + 1, 2)``."""
+    return _arm_frames(r, j, np.array([k]))[0]
 
 
 class AnimationFrames:
@@ -463,10 +469,10 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[Figure, AnimationFra
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
     idx = np.linspace(0, len(r.t) - 1, min(frames, len(r.t))).astype(int)
-    pts = [_arm_points(r, j, k) for j in range(1, n_arms + 1) for k in idx]
+    arm_frames = [_arm_frames(r, j, idx) for j in range(1, n_arms + 1)]
     obj = np.c_[r["plant.object.x"], r["plant.object.z"]]
     half = 0.5 * length * np.c_[np.cos(r["plant.object.phi"]), np.sin(r["plant.object.phi"])]
-    allpts = np.vstack([*pts, obj + half, obj - half,
+    allpts = np.vstack([*(p.reshape(-1, 2) for p in arm_frames), obj + half, obj - half,
                         np.c_[r["trajectory.object.x_d"], r["trajectory.object.z_d"]]])
     margin = 0.03
     lo, hi = allpts.min(axis=0) - margin, allpts.max(axis=0) + margin
@@ -489,7 +495,7 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[Figure, AnimationFra
     arms, bases = [], []
     for j in range(1, n_arms + 1):
         color = colors[(j - 1) % 4]
-        base = _arm_points(r, j, 0)[0]
+        base = arm_frames[j - 1][0, 0]
         arms.append(ax.plot([], [], "o-", ms=3, lw=2, color=color, label=f"arm {j}")[0])
         # the bases and their labels are drawn each frame after the arms, which must not cover them
         bases.append(ax.plot(base[0], base[1], "s", ms=9, color="0.2", zorder=5, gid=f"base{j}")[0])
@@ -502,9 +508,8 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[Figure, AnimationFra
 
     def draw(f: int) -> list[Any]:
         k = idx[f]
-        for j, line in enumerate(arms, start=1):
-            p = _arm_points(r, j, k)
-            line.set_data(p[:, 0], p[:, 1])
+        for line, points in zip(arms, arm_frames, strict=True):
+            line.set_data(points[f, :, 0], points[f, :, 1])
         cx, cz, phi = r["plant.object.x"][k], r["plant.object.z"][k], r["plant.object.phi"][k]
         d = 0.5 * length * np.array([np.cos(phi), np.sin(phi)])
         body.set_data([cx - d[0], cx + d[0]], [cz - d[1], cz + d[1]])
