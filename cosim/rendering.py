@@ -42,6 +42,12 @@ ANIMATION = "animation"
 #: The figures drawn from the main run alone (no baseline): rendered while the baseline runs (:func:`start_ready`).
 MAIN_RUN_ONLY = frozenset({"gain", "errors", "forces", "mass_estimate", ANIMATION})
 
+#: The figures that take longest to draw, longest first (measured on the default run: the animation 0.6-0.7 s
+#: of CPU, Fig. 12 0.35 s, the forces 0.25 s, every other 0.15-0.25 s): a batch of jobs starts with them, so
+#: that the last one to end on either worker is a short one, and Figs. 10 and 11 (the same formulas) follow
+#: each other.
+LONGEST_FIRST = (ANIMATION, "object_path", "forces")
+
 
 def _runs(directory: Path, tables: Tables, with_baseline: bool = True):
     from cosim.saved_run import Results
@@ -358,13 +364,18 @@ def _render_shared(directory: Path, name: str, shared: Mapping[Path, tuple[list[
     return render_job(directory, name, tables)
 
 
+def _longest_first(name: str) -> int:
+    """A sort key: the figures of :data:`LONGEST_FIRST` in its order, then the others (a stable sort keeps theirs)."""
+    return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
 def start_ready(directory: Path, worker: FigureWorker, with_animation: bool = True, tables: Tables | None = None,
                 started: Mapping[str, Future] | None = None) -> dict[str, Future]:
     """Start on ``worker`` the figures of ``directory`` whose runs are saved, but for those ``started``.
 
     Called once the main run is saved (its summary.json written; ``tables`` holds its
-    rows), it starts the figures of that run alone (:data:`MAIN_RUN_ONLY`, the
-    animation first); called again once the baseline is saved (``tables`` then holds
+    rows), it starts the figures of that run alone (:data:`MAIN_RUN_ONLY`, those of
+    :data:`LONGEST_FIRST` first); called again once the baseline is saved (``tables`` then holds
     both), the rest. The figures are drawn while the caller goes on; pass every
     future to :func:`render_all` as ``early``.
     """
@@ -373,7 +384,7 @@ def start_ready(directory: Path, worker: FigureWorker, with_animation: bool = Tr
     baseline = directory / "conventional"
     ready = [n for n in figure_jobs(directory, tables, with_animation)
              if n not in (started or {}) and (baseline in tables or n in MAIN_RUN_ONLY)]
-    ready.sort(key=lambda n: n != ANIMATION)  # the longest first
+    ready.sort(key=_longest_first)
     if ready:
         _log.info("rendering %d figures%s ...", len(ready),
                   " of this run while the baseline runs" if baseline not in tables else "")
@@ -404,7 +415,7 @@ def render_all(directory: Path, with_animation: bool = True, tables: Tables | No
                     tables[run] = read_results_csv(run)
             jobs = figure_jobs(directory, tables, with_animation)
             futures = {name: fut for name, fut in (early or {}).items() if name in jobs}
-            rest = [n for n in jobs if n not in futures]
+            rest = sorted((n for n in jobs if n not in futures), key=_longest_first)
             if rest:
                 where = ("" if worker is None else " on a worker process" if worker.processes == 1
                          else f" on {worker.processes} worker processes")

@@ -391,6 +391,27 @@ def test_figures_from_the_workers_are_the_files_drawn_here(paper_run, tmp_path, 
     assert not [p for p in there.rglob(".*")]  # no temporaries left
 
 
+def test_each_batch_of_figures_starts_with_the_longest(paper_run):
+    """Animation, Fig. 12, forces first: the last figure to end on either worker is a short one."""
+    from cosim.recorder import read_results_csv
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.batches: list[list[str]] = []
+
+        def submit(self, directory, names, tables):
+            self.batches.append(list(names))
+            return [None] * len(names)
+
+    worker = Recorder()
+    tables = {paper_run: read_results_csv(paper_run)}
+    early = rendering.start_ready(paper_run, worker, True, tables)
+    tables[paper_run / "conventional"] = read_results_csv(paper_run / "conventional")
+    rendering.start_ready(paper_run, worker, True, tables, early)
+    assert worker.batches == [["animation", "forces", "gain", "errors"],
+                              ["object_path", "phase_dsmc", "phase_conventional"]]
+
+
 def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
     """An interruption ends the worker at once; the caller's later close() must not wait for its futures."""
     import shutil
