@@ -464,7 +464,13 @@ class AnimationFrames:
         self.artists, self.draw, self.count = artists, draw, count
 
 
-def animation_figure(r: Results, frames: int = 80) -> tuple[Figure, AnimationFrames]:
+#: The animation's frames and their rate: 40 at 6 a second play the run in the 6.7 s that 80 at 12 did, for half
+#: the cost (0.35-0.4 s of CPU instead of 0.65-0.7 s, measured on the default run: a frame costs 4-5 ms, most
+#: of it its title's text, which no blitting saves).
+ANIMATION_FRAMES, ANIMATION_FPS = 40, 6
+
+
+def animation_figure(r: Results, frames: int = ANIMATION_FRAMES) -> tuple[Figure, AnimationFrames]:
     """The arms and the object over the run: arms labelled at their bases, axes cropped to what moves."""
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
@@ -472,7 +478,10 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[Figure, AnimationFra
     arm_frames = [_arm_frames(r, j, idx) for j in range(1, n_arms + 1)]
     obj = np.c_[r["plant.object.x"], r["plant.object.z"]]
     half = 0.5 * length * np.c_[np.cos(r["plant.object.phi"]), np.sin(r["plant.object.phi"])]
-    allpts = np.vstack([*(p.reshape(-1, 2) for p in arm_frames), obj + half, obj - half,
+    # the crop holds the arms at every sample, not only at the frames': the same axes for any number of frames
+    every = np.arange(len(r.t))
+    arms_anywhere = [_arm_frames(r, j, every).reshape(-1, 2) for j in range(1, n_arms + 1)]
+    allpts = np.vstack([*arms_anywhere, obj + half, obj - half,
                         np.c_[r["trajectory.object.x_d"], r["trajectory.object.z_d"]]])
     margin = 0.03
     lo, hi = allpts.min(axis=0) - margin, allpts.max(axis=0) + margin
@@ -574,7 +583,7 @@ def _unpacked(packed: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(packed, dtype="<u4")[..., None].view(np.uint8)[..., :3]
 
 
-def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
+def animate(r: Results, out: Path, frames: int = ANIMATION_FRAMES, fps: int = ANIMATION_FPS) -> Path:
     """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`.
 
     The still part (axes, grid, path, legend) is drawn once; each frame restores
