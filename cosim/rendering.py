@@ -186,9 +186,10 @@ def warm_up_figure_server() -> None:
     """Draw and encode, to memory, a figure with what :mod:`cosim.figures` draws: in the workers' fork server.
 
     The workers forked from it then inherit what a process's first figure
-    loads (0.1-0.15 s of CPU per worker, measured): the font files and their
-    look-ups at the figures' sizes, mathtext's grammar and fonts, the tick,
-    legend and annotation machinery, Pillow's PNG and GIF encoders. Self-contained
+    loads (0.1-0.15 s of CPU per worker, measured): the font look-ups at the
+    figures' sizes, mathtext's grammar, the modules drawing imports on first use,
+    Pillow's PNG and GIF encoders (matplotlib reopens its font files in a forked
+    child, and a formula parsed here is not a worker's: their parsers differ). Self-contained
     (run as source in the server, see :class:`cosim.fork_context.OwnForkServer`):
     it imports what it uses and leaves no figure or setting behind.
     """
@@ -200,36 +201,28 @@ def warm_up_figure_server() -> None:
     from matplotlib.figure import Figure
     from PIL import Image, PngImagePlugin
 
-    fig = Figure(figsize=(6.0, 3.0))
+    # one of each: the text sizes, mathtext's symbols, a log axis, legends, boxed labels (not more: each formula
+    # or tick costs the server as much as a worker, and only what a process loads once is inherited)
+    fig = Figure(figsize=(4.0, 3.0))
     FigureCanvasAgg(fig)
     with matplotlib.rc_context({"axes.titley": 1.0}):
-        ax, log = fig.subplots(1, 2)
-    t = np.linspace(0.0, 1.0, 200)
-    ax.plot(t, np.sin(t), lw=1.2, drawstyle="steps-post", label=r"$s = \dot e + \sigma e = 0$ ($\sigma$=1)")
-    ax.plot(t[0], t[0], "o", color="tab:green", label="start")
-    ax.plot(t, t, "k--", lw=1, label=r"$s^* = 0$: $s = (\sigma - p) e$")
-    ax.plot(t, -t, "r:", lw=1.3)
-    ax.plot([], [], "o-", ms=3, lw=2)
-    ax.plot(0.5, 0.5, "s", ms=9, color="0.2")
+        ax = fig.subplots()
+    t = np.linspace(0.0, 1.0, 50)
+    ax.plot(t, np.logspace(-2.0, 0.0, t.size), lw=1.2, drawstyle="steps-post", label=r"$s^* = \dot e + \sigma e$")
+    ax.plot(t[0], 0.1, "o", color="tab:green", label="start")
+    ax.plot(t, t + 0.01, "k--", lw=1)
+    ax.plot([0.5], [0.5], "s", ms=9, color="0.2")
     ax.axhline(0.5, color="tab:red", ls=":", lw=1)
-    ax.axvline(0.2, color="0.3", lw=0.8, ls="--")
     ax.axvspan(0.0, 0.1, color="0.85", zorder=0)
     ax.annotate("arm 1 base", (0.5, 0.5), xytext=(0, -11), textcoords="offset points", ha="center", va="top",
                 fontsize=8, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
-    ax.text(0.99, 0.04, "within", transform=ax.transAxes, fontsize=8, ha="right",
-            bbox={"fc": "white", "ec": "0.8", "pad": 2})
-    ax.set_xlabel(r"$e_5^1$ [mrad]")
-    ax.set_ylabel(r"$\dot e_5^1$ [mrad/s]")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$\dot e_5^1$ [mrad]")
     ax.set_title("t = 0.00 s", fontsize=10)
-    ax.grid(alpha=0.3)
+    ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="best")
-    log.plot(t, np.logspace(-5.0, 1.0, t.size), lw=1.0)  # decades apart: no labels of minor ticks (mathtext)
-    log.set_yscale("log")
-    log.grid(alpha=0.3, which="both")
-    log.set_ylabel("load mass [kg]")
-    log.legend(["x"], fontsize=8, loc="upper right")
-    fig.legend(fontsize=8, loc="lower center", ncol=3)
-    fig.suptitle("Fig. 8 - $F_x$", fontsize=11)
+    fig.legend(["x"], fontsize=8, loc="lower center")
+    fig.suptitle("Fig. 8", fontsize=11)
     fig.set_dpi(110)  # cosim.figures.PNG_DPI
     fig.canvas.draw()
     rgb = np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
@@ -237,7 +230,7 @@ def warm_up_figure_server() -> None:
     info.add_text("Software", "warm-up")
     image = Image.fromarray(rgb)
     image.save(io.BytesIO(), format="png", dpi=(110, 110), pnginfo=info, compress_level=3)
-    palette = image.quantize(colors=126, method=Image.Quantize.MEDIANCUT).getpalette()
+    palette = image.crop((0, 0, 32, 32)).quantize(colors=126, method=Image.Quantize.MEDIANCUT).getpalette()
     frame = Image.fromarray(np.zeros((8, 8), dtype=np.uint8), mode="P")
     frame.putpalette(palette)
     frame.save(io.BytesIO(), format="GIF", save_all=True, append_images=[frame.copy()], duration=83, loop=0,
