@@ -462,9 +462,10 @@ def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
     def alive(pid: int) -> bool:
         try:
             os.kill(pid, 0)
-        except ProcessLookupError:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except (ProcessLookupError, FileNotFoundError):  # also reaped between the two calls
             return False
-        return Path(f"/proc/{pid}/status").read_text().find("State:\tZ") < 0  # a zombie is ended
+        return status.find("State:\tZ") < 0  # a zombie is ended
 
     while any(alive(p) for p in pids) and time.monotonic() < end:
         time.sleep(0.1)
