@@ -16,8 +16,8 @@ and the toolchain's own modules imported then come from where its owner's do,
 whatever the server's ``sys.path`` would have found.
 
 A server may also run a warm-up (``warm_up``) before it serves: the figure
-workers' server draws a figure, so that the workers inherit matplotlib's fonts and
-parsers ready instead of each loading them. It runs as source code in the
+workers' server draws a figure, so that the workers inherit matplotlib's font
+look-ups and mathtext's grammar instead of each making them. It runs as source code in the
 server, not as a module: a module of the toolchain imported there would be the
 children's, found on the server's ``sys.path``.
 
