@@ -16,8 +16,11 @@ import matplotlib
 import matplotlib.ticker
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.mathtext import MathTextParser  # noqa: E402
 
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 from cosim.progress import shown_path, status_logger  # noqa: E402
@@ -27,8 +30,8 @@ _log = status_logger(__name__)
 
 
 def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tuple[float, float, float, float],
-              gaps: tuple[float, float] = (0.0, 0.0), **kw: Any) -> tuple[plt.Figure, Any]:
-    """``plt.subplots`` with fixed margins and gaps in inches, in place of a layout engine.
+              gaps: tuple[float, float] = (0.0, 0.0), **kw: Any) -> tuple[Figure, Any]:
+    """``Figure.subplots`` with fixed margins and gaps in inches, in place of a layout engine.
 
     ``margins`` = (left, right, bottom, top) and ``gaps`` = (between columns, between
     rows) make room for the tick labels, axis labels and titles. Fixed, they cost
@@ -39,8 +42,9 @@ def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tup
     axes do not have there (the label tests check it); it cost 16-24 % of a
     figure's CPU time (measured), for byte-identical PNGs.
     """
-    with plt.rc_context({"axes.titley": 1.0}):
-        fig, axes = plt.subplots(nrows, ncols, figsize=figsize, **kw)
+    fig = _figure(figsize)
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        axes = fig.subplots(nrows, ncols, **kw)
     (w, h), (left, right, bottom, top), (gap_x, gap_y) = figsize, margins, gaps
     axes_w = (w - left - right - (ncols - 1) * gap_x) / ncols
     axes_h = (h - bottom - top - (nrows - 1) * gap_y) / nrows
@@ -49,12 +53,45 @@ def _subplots(nrows: int, ncols: int, figsize: tuple[float, float], margins: tup
     return fig, axes
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A figure of ``figsize`` inches on an Agg canvas, outside pyplot's registry (nothing to close)."""
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+#: The resolution of the PNGs (dots per inch).
+PNG_DPI = 110
+
+#: zlib's level for the PNGs: 3 writes them in half the time of Pillow's default 6, 5 % larger (measured).
+PNG_COMPRESS_LEVEL = 3
+
+#: The formulas of every figure this process saves, parsed once: a renderer's own parser (one per figure)
+#: parses each label again, 5-10 ms each (Figs. 10 and 11 share their seven; Fig. 9 two of them).
+_MATHTEXT = MathTextParser("path")  # what RendererAgg makes its own of
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    """Render ``fig`` at :data:`PNG_DPI` into the PNG ``path`` (written atomically); ``path``.
+
+    What ``savefig`` writes, pixel for pixel and with its metadata, but as RGB
+    where every pixel is opaque (the figures' white background): the alpha
+    channel of 255s cost a quarter of the encoding. Fixed margins (:func:`_subplots`):
+    no layout or "tight" pass.
+    """
+    from PIL import Image, PngImagePlugin
+
     from cosim.recorder import write_atomic
 
+    fig.set_dpi(PNG_DPI)
+    fig.canvas.get_renderer().mathtext_parser = _MATHTEXT  # the renderer draw() takes: same size and dpi
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    image = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if rgba[..., 3].min() == 255 else rgba)
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
     buffer = io.BytesIO()
-    fig.savefig(buffer, dpi=110)  # fixed margins (_subplots): no layout or "tight" pass
-    plt.close(fig)
+    image.save(buffer, format="png", dpi=(PNG_DPI, PNG_DPI), pnginfo=info, compress_level=PNG_COMPRESS_LEVEL)
     write_atomic(path, buffer.getvalue())
     _log.info("wrote %s", shown_path(path))
     return path
@@ -90,7 +127,7 @@ def _limits(*arrays: np.ndarray, include: tuple[float, ...] = (), pad: float = 0
     return lo - pad * span, hi + pad * span
 
 
-def _plain_ticks(ax: plt.Axes) -> None:
+def _plain_ticks(ax: Axes) -> None:
     """No offset ('1e-5+1') on either axis: ticks read as the values."""
     for axis in (ax.xaxis, ax.yaxis):
         fmt = axis.get_major_formatter()
@@ -98,7 +135,7 @@ def _plain_ticks(ax: plt.Axes) -> None:
             fmt.set_useOffset(False)
 
 
-def gain_figure(r: Results) -> plt.Figure:
+def gain_figure(r: Results) -> Figure:
     """Fig. 8: the scheduled gain k_i^j: the start-up (where it goes from v1 to v2) and the whole run."""
     j, i = followed_element(r.meta)
     k = r[f"controller.arm{j}.k[{i}]"]
@@ -139,7 +176,7 @@ def fig_gain(r: Results, out: Path) -> Path:
     return _save(gain_figure(r), out / "fig08_gain_k.png")
 
 
-def errors_figure(r: Results) -> plt.Figure:
+def errors_figure(r: Results) -> Figure:
     """Fig. 9: e and de of the followed element, whole run and, on their own scales, after reaching."""
     j, i = followed_element(r.meta)
     e = r[f"controller.arm{j}.e[{i}]"] * 1e3
@@ -189,7 +226,7 @@ ZOOM_SPREAD = 6.0
 
 
 def phase_figure(r: Results, label: str, number: int,
-                 limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> plt.Figure:
+                 limits: tuple[tuple[float, float], tuple[float, float]] | None = None) -> Figure:
     """Figs. 10 and 11: the (e, de) trajectory with both switching lines, and a zoom on them.
 
     Left: the (e, de) plane at ``limits`` (shared by Figs. 10 and 11 when both runs exist), with
@@ -253,7 +290,7 @@ def _object_error(r: Results) -> np.ndarray:
     return np.hypot(r["plant.object.x"] - r["trajectory.object.x_d"], r["plant.object.z"] - r["trajectory.object.z_d"])
 
 
-def object_path_figure(r: Results, baseline: Results | None = None) -> plt.Figure:
+def object_path_figure(r: Results, baseline: Results | None = None) -> Figure:
     """Fig. 12: desired and actual path of the object centre, and the error, with the conventional baseline."""
     runs = [(r, str(r.meta.get("controller", "run")), "tab:blue", 1.2)]
     if baseline is not None:
@@ -302,7 +339,7 @@ def fig_object_path(r: Results, out: Path, baseline: Results | None = None) -> P
     return _save(object_path_figure(r, baseline), out / "fig12_object_path.png")
 
 
-def forces_figure(r: Results) -> plt.Figure:
+def forces_figure(r: Results) -> Figure:
     """Contact forces (actual and distributed): the start-up and, on the scale after it, the whole run."""
     n_arms = int(r.meta.get("n_arms", 2))
     f_max = float(r.meta.get("f_max", 50.0))
@@ -365,7 +402,7 @@ def fig_forces(r: Results, out: Path) -> Path:
     return _save(forces_figure(r), out / "forces.png")
 
 
-def mass_estimate_figure(r: Results) -> plt.Figure:
+def mass_estimate_figure(r: Results) -> Figure:
     """The load-mass estimate against the true and the nominal mass, and its deviation in grams."""
     m = r[MASS_ESTIMATE]
     true, nominal = r.meta.get("true_mass_kg"), r.meta.get("nominal_mass_kg")
@@ -405,13 +442,19 @@ def fig_mass_estimate(r: Results, out: Path) -> Path:
     return _save(mass_estimate_figure(r), out / "mass_estimate.png")
 
 
-def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
+def _arm_frames(r: Results, j: int, rows: np.ndarray) -> np.ndarray:
+    """The base and element ends of arm ``j`` at the samples ``rows``: shape ``(len(rows), n_segments + 1, 2)``."""
     n = int(r.meta.get("n_segments", 7))
     delta = float(r.meta.get("delta", 0.06))
-    base = np.array(r.meta.get("bases", [[0.0, 0.0]] * 4)[j - 1])
-    q = np.array([r[f"plant.arm{j}.q[{i}]"][k] for i in range(1, n + 1)])
-    steps = delta * np.stack([np.cos(q), np.sin(q)], axis=1)
-    return np.vstack([base, base + np.cumsum(steps, axis=0)])
+    base = np.array(r.meta.get("bases", [[0.0, 0.0]] * 4)[j - 1], dtype=float)
+    q = np.stack([r[f"plant.arm{j}.q[{i}]"][rows] for i in range(1, n + 1)], axis=1)
+    ends = base + np.cumsum(delta * np.stack([np.cos(q), np.sin(q)], axis=2), axis=1)
+    return np.concatenate([np.broadcast_to(base, (len(rows), 1, 2)), ends], axis=1)
+
+
+def _arm_points(r: Results, j: int, k: int) -> np.ndarray:
+    """The base and element ends of arm ``j`` at the sample ``k``: shape ``(n_segments + 1, 2)``."""
+    return _arm_frames(r, j, np.array([k]))[0]
 
 
 class AnimationFrames:
@@ -421,15 +464,24 @@ class AnimationFrames:
         self.artists, self.draw, self.count = artists, draw, count
 
 
-def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, AnimationFrames]:
+#: The animation's frames and their rate: 40 at 6 a second play the run in the 6.7 s that 80 at 12 did, for half
+#: the cost (0.35-0.4 s of CPU instead of 0.65-0.7 s, measured on the default run: a frame costs 4-5 ms, most
+#: of it its title's text, which no blitting saves).
+ANIMATION_FRAMES, ANIMATION_FPS = 40, 6
+
+
+def animation_figure(r: Results, frames: int = ANIMATION_FRAMES) -> tuple[Figure, AnimationFrames]:
     """The arms and the object over the run: arms labelled at their bases, axes cropped to what moves."""
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
     idx = np.linspace(0, len(r.t) - 1, min(frames, len(r.t))).astype(int)
-    pts = [_arm_points(r, j, k) for j in range(1, n_arms + 1) for k in idx]
+    arm_frames = [_arm_frames(r, j, idx) for j in range(1, n_arms + 1)]
     obj = np.c_[r["plant.object.x"], r["plant.object.z"]]
     half = 0.5 * length * np.c_[np.cos(r["plant.object.phi"]), np.sin(r["plant.object.phi"])]
-    allpts = np.vstack([*pts, obj + half, obj - half,
+    # the crop holds the arms at every sample, not only at the frames': the same axes for any number of frames
+    every = np.arange(len(r.t))
+    arms_anywhere = [_arm_frames(r, j, every).reshape(-1, 2) for j in range(1, n_arms + 1)]
+    allpts = np.vstack([*arms_anywhere, obj + half, obj - half,
                         np.c_[r["trajectory.object.x_d"], r["trajectory.object.z_d"]]])
     margin = 0.03
     lo, hi = allpts.min(axis=0) - margin, allpts.max(axis=0) + margin
@@ -439,7 +491,7 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, Animatio
     ax_h = ax_w * (hi[1] - lo[1]) / (hi[0] - lo[0])
     left, bottom, top, right = 0.75, 0.55, 0.6, 0.15
     fig_w, fig_h = ax_w + left + right, ax_h + bottom + top
-    fig = plt.figure(figsize=(fig_w, fig_h))
+    fig = _figure((fig_w, fig_h))
     ax = fig.add_axes((left / fig_w, bottom / fig_h, ax_w / fig_w, ax_h / fig_h))
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -452,7 +504,7 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, Animatio
     arms, bases = [], []
     for j in range(1, n_arms + 1):
         color = colors[(j - 1) % 4]
-        base = _arm_points(r, j, 0)[0]
+        base = arm_frames[j - 1][0, 0]
         arms.append(ax.plot([], [], "o-", ms=3, lw=2, color=color, label=f"arm {j}")[0])
         # the bases and their labels are drawn each frame after the arms, which must not cover them
         bases.append(ax.plot(base[0], base[1], "s", ms=9, color="0.2", zorder=5, gid=f"base{j}")[0])
@@ -465,9 +517,8 @@ def animation_figure(r: Results, frames: int = 80) -> tuple[plt.Figure, Animatio
 
     def draw(f: int) -> list[Any]:
         k = idx[f]
-        for j, line in enumerate(arms, start=1):
-            p = _arm_points(r, j, k)
-            line.set_data(p[:, 0], p[:, 1])
+        for line, points in zip(arms, arm_frames, strict=True):
+            line.set_data(points[f, :, 0], points[f, :, 1])
         cx, cz, phi = r["plant.object.x"][k], r["plant.object.z"][k], r["plant.object.phi"][k]
         d = 0.5 * length * np.array([np.cos(phi), np.sin(phi)])
         body.set_data([cx - d[0], cx + d[0]], [cz - d[1], cz + d[1]])
@@ -532,7 +583,7 @@ def _unpacked(packed: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(packed, dtype="<u4")[..., None].view(np.uint8)[..., :3]
 
 
-def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
+def animate(r: Results, out: Path, frames: int = ANIMATION_FRAMES, fps: int = ANIMATION_FPS) -> Path:
     """GIF of the arms and the object (``animation.gif``); see :func:`animation_figure`.
 
     The still part (axes, grid, path, legend) is drawn once; each frame restores
@@ -547,31 +598,28 @@ def animate(r: Results, out: Path, frames: int = 80, fps: int = 12) -> Path:
     from matplotlib.text import Annotation
 
     fig, anim = animation_figure(r, frames)
-    try:
-        labels = [a for a in anim.artists if isinstance(a, Annotation)]
-        moving = [a for a in anim.artists if not isinstance(a, Annotation)]
-        for artist in anim.artists:
-            artist.set_animated(True)
-        canvas = fig.canvas
-        canvas.draw()
-        background = canvas.copy_from_bbox(fig.bbox)
-        still_rgba = np.asarray(canvas.buffer_rgba()).copy()
-        renderer = canvas.get_renderer()
-        for label in labels:
-            fig.draw_artist(label)
-        label_boxes = [canvas.copy_from_bbox(label.get_bbox_patch().get_window_extent(renderer).padded(1))
-                       for label in labels]
-        rgba_frames = []  # each pixel as one uint32 (R, G, B, A bytes): a frame compares in one pass
-        for f in range(anim.count):
-            canvas.restore_region(background)
-            anim.draw(f)
-            for artist in moving:
-                fig.draw_artist(artist)
-            for box in label_boxes:
-                canvas.restore_region(box)
-            rgba_frames.append(_packed(canvas.buffer_rgba()))
-    finally:
-        plt.close(fig)
+    labels = [a for a in anim.artists if isinstance(a, Annotation)]
+    moving = [a for a in anim.artists if not isinstance(a, Annotation)]
+    for artist in anim.artists:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    still_rgba = np.asarray(canvas.buffer_rgba()).copy()
+    renderer = canvas.get_renderer()
+    for label in labels:
+        fig.draw_artist(label)
+    label_boxes = [canvas.copy_from_bbox(label.get_bbox_patch().get_window_extent(renderer).padded(1))
+                   for label in labels]
+    rgba_frames = []  # each pixel as one uint32 (R, G, B, A bytes): a frame compares in one pass
+    for f in range(anim.count):
+        canvas.restore_region(background)
+        anim.draw(f)
+        for artist in moving:
+            fig.draw_artist(artist)
+        for box in label_boxes:
+            canvas.restore_region(box)
+        rgba_frames.append(_packed(canvas.buffer_rgba()))
     rgb = [_unpacked(rgba_frames[k]) for k in (0, len(rgba_frames) // 2, -1)]
     palette = _gif_palette(rgb)
     lookup = _PaletteLookup(palette)

@@ -96,6 +96,27 @@ def test_every_figure_of_the_default_run_is_written(paper_run):
     assert len(rendering.render_all(paper_run, with_animation=False)) == 6
 
 
+def test_a_saved_figure_is_what_savefig_draws_and_its_formulas_are_parsed_once(paper_run, tmp_path):
+    import io
+
+    from matplotlib.mathtext import MathTextParser
+    from PIL import Image
+
+    main, base = _results(paper_run)
+    limits = figures.phase_limits(main, base)
+    path = figures.fig_phase(main, tmp_path, "DSMC", "a.png", 11, limits)
+    reference = io.BytesIO()
+    figures.phase_figure(main, "DSMC", 11, limits).savefig(reference, dpi=figures.PNG_DPI)
+    saved, drawn = Image.open(path), Image.open(reference)
+    assert saved.info["dpi"] == pytest.approx(drawn.info["dpi"]) and saved.text == drawn.text
+    assert np.array_equal(np.asarray(saved.convert("RGBA")), np.asarray(drawn.convert("RGBA")))
+    # the same figure again (Fig. 10 has Fig. 11's labels): every formula comes from the process's parses
+    misses = MathTextParser._parse_cached.cache_info().misses
+    figures.fig_phase(main, tmp_path, "DSMC", "b.png", 11, limits)
+    assert MathTextParser._parse_cached.cache_info().misses == misses
+    assert Image.open(tmp_path / "b.png").tobytes() == saved.tobytes()
+
+
 def test_no_figure_of_a_run_has_overlapping_or_clipped_labels(paper_run, estimated_run):
     main, base = _results(paper_run)
     limits = figures.phase_limits(main, base)
@@ -370,6 +391,27 @@ def test_figures_from_the_workers_are_the_files_drawn_here(paper_run, tmp_path, 
     assert not [p for p in there.rglob(".*")]  # no temporaries left
 
 
+def test_each_batch_of_figures_starts_with_the_longest(paper_run):
+    """Animation, Fig. 12, forces first: the last figure to end on either worker is a short one."""
+    from cosim.recorder import read_results_csv
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.batches: list[list[str]] = []
+
+        def submit(self, directory, names, tables):
+            self.batches.append(list(names))
+            return [None] * len(names)
+
+    worker = Recorder()
+    tables = {paper_run: read_results_csv(paper_run)}
+    early = rendering.start_ready(paper_run, worker, True, tables)
+    tables[paper_run / "conventional"] = read_results_csv(paper_run / "conventional")
+    rendering.start_ready(paper_run, worker, True, tables, early)
+    assert worker.batches == [["animation", "forces", "gain", "errors"],
+                              ["object_path", "phase_dsmc", "phase_conventional"]]
+
+
 def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
     """An interruption ends the worker at once; the caller's later close() must not wait for its futures."""
     import shutil
@@ -420,9 +462,10 @@ def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
     def alive(pid: int) -> bool:
         try:
             os.kill(pid, 0)
-        except ProcessLookupError:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except (ProcessLookupError, FileNotFoundError):  # also reaped between the two calls
             return False
-        return Path(f"/proc/{pid}/status").read_text().find("State:\tZ") < 0  # a zombie is ended
+        return status.find("State:\tZ") < 0  # a zombie is ended
 
     while any(alive(p) for p in pids) and time.monotonic() < end:
         time.sleep(0.1)
