@@ -74,7 +74,9 @@ class LocalThreads:
         """Run ``pending`` on the threads; ``on_row`` gets each row here as its run finishes."""
         import dask.threaded
 
-        keys = [f"tentacle-run-{p.run:06d}" for p in pending]
+        # Dask orders independent tasks by their keys, the greatest first: the first point gets the greatest key,
+        # so that the points run in their order (as the distributed engine's priorities ask for).
+        keys = [f"tentacle-run-{len(pending) - 1 - i:06d}" for i in range(len(pending))]
         by_key = dict(zip(keys, pending, strict=True))
         # A task is a callable alone: its task data is not a graph of Dask's to look into.
         graph = {key: (functools.partial(run_point_retrying, point_task(plan, p), plan.plants[p.plant].data,
