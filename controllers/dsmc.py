@@ -30,6 +30,7 @@ law with the readable numpy reference of :mod:`controllers.fuzzy`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -453,8 +454,12 @@ def control_law(
     return np.concatenate(_law(x, g, _NUMPY, with_fuzzy))
 
 
+@functools.lru_cache(maxsize=16)
 def casadi_law(n_arms: int, n_segments: int, with_fuzzy: bool = True) -> ca.Function:
     """The law as a CasADi SX Function ``(u, par) -> y`` for code generation.
+
+    Built once per process and shape (20 of the 90 ms of a scenario's assembly, measured); nothing
+    modifies the Function it returns.
 
     Parameters
     ----------
