@@ -467,9 +467,12 @@ def _kill_a_busy_worker_after_the_first_result(cluster: DaskProcesses, out: Path
             while time.monotonic() < deadline and not busy:
                 busy = [a for a, keys in c.processing().items() if keys]
                 time.sleep(0.01)
-            killed["lost"] = {k.split("-")[2] for k in c.processing()[busy[0]]}  # run indices on the victim
-        victim = cluster.pids[busy[0]]
-        by_pid[victim].kill()
+            victim = cluster.pids[busy[0]]
+            # The run indices on the victim, read just before and just after the kill: a run it took meanwhile
+            # is lost with it too (runs take tens of ms; closing the client before the kill let it take more).
+            killed["lost"] = {k.split("-")[2] for k in c.processing()[busy[0]]}
+            by_pid[victim].kill()
+            killed["lost"] |= {k.split("-")[2] for k in c.processing().get(busy[0], ())}
         by_pid[victim].wait(timeout=10)
         killed["pid"] = victim
 
@@ -487,7 +490,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing_finished(tmp_path, own_dask_clu
     """
     cluster = own_dask_cluster
     out = tmp_path / "sweep"
-    plan = plan_sweep(None, ["object.m=0.8:1.4:8"], ["simulation.stop=1.5", "controller.compare_conventional=false"])
+    plan = plan_sweep(None, ["object.m=0.8:1.4:8"], ["simulation.stop=5", "controller.compare_conventional=false"])
     killed: dict = {}
     report = run_sweep(plan, out, scheduler=cluster.address, show_progress=False, figure=False,
                        on_result=_kill_a_busy_worker_after_the_first_result(cluster, out, killed))
