@@ -181,21 +181,22 @@ def _previous(out: Path, plan: SweepPlan) -> dict[str, dict[str, Any]]:
     return {r["point"]: r for r in rows}
 
 
-def _warm_up(plan: SweepPlan, point: Point) -> Any:
+def _warm_up(plan: SweepPlan, point: Point) -> tuple[Scenario, Path, Any]:
     """Assemble ``point`` in the client: the controllers' C is then in the build cache for local workers.
 
     The loop is built on the copy of the FMU a worker of this machine uses
     (:func:`cosim.sweep_worker.local_scenario`), so a worker thread can take it over
-    (:func:`cosim.sweep_worker.offer_loop`). None when the point cannot be assembled
-    (it fails on its worker too, and is recorded there).
+    (:func:`cosim.sweep_worker.offer_loop`). Returns that scenario, that copy and the
+    assembly, None when the point cannot be assembled (it fails on its worker too, and
+    is recorded there).
     """
     from cosim.run import assemble
 
     scn, path = sweep_worker.local_scenario(point_task(plan, point), plan.plants[point.plant].data)
     try:
-        return assemble(scn, fmu_path=path)
+        return scn, path, assemble(scn, fmu_path=path)
     except (ValueError, TypeError, RuntimeError):
-        return None
+        return scn, path, None
 
 
 def _save_kept(out: Path, row: dict[str, Any], scn: Scenario) -> None:
@@ -281,11 +282,11 @@ def run_sweep(plan: SweepPlan, out: str | Path, scheduler: str | None = None, wo
             _log.info("sweep: connecting to %s (timeout %g s) ...", scheduler, connect_timeout)
             kind = "remote"
         else:  # the build cache warm for the local workers, and whether the loop runs in C, before they start
-            asm = _warm_up(plan, first)
+            scn, path, asm = _warm_up(plan, first)
             if kind == "auto":
                 kind = "threads" if asm is not None and asm.master.python_loop_reason() is None else "processes"
             if asm is not None and kind == "threads":  # one of the threads runs it
-                sweep_worker.offer_loop(point_task(plan, first), plan.plants[first.plant].data, asm)
+                sweep_worker.offer_loop(scn, path, asm)
             elif asm is not None:
                 asm.master.plant.close()
             del asm

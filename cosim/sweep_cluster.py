@@ -108,14 +108,14 @@ def run_point_retrying(task: dict[str, Any], fmu_data: bytes, keep: bool, retrie
     """:func:`cosim.sweep_worker.run_point` on a worker thread, run again up to ``retries`` times on an
     environmental error (``OSError``, ``MemoryError``), as Dask retries a task; the last such error is
     returned (:func:`collect` makes it a failed row)."""
-    for attempt in range(retries + 1):
+    error: BaseException | None = None
+    for _ in range(retries + 1):
         try:
             return run_point(task, fmu_data, keep)
         except (OSError, MemoryError) as exc:
             sweep_worker.release_worker_loop()  # the next attempt builds its loop anew
-            if attempt == retries:
-                return exc
-    raise AssertionError("unreachable")  # pragma: no cover
+            error = exc
+    return error
 
 
 class DaskCluster:

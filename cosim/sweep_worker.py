@@ -134,11 +134,10 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     key = _loop_key(scn, path)
     kept = getattr(_WORKER_LOOP, "kept", None)
     if kept is None or kept[0] != key:
-        kept = _take_spare(key)
-        _WORKER_LOOP.kept = kept
+        # The old loop goes before a new one is built (its plant holds a library).
+        _WORKER_LOOP.kept = kept = _take_spare(key)
     if kept is not None:
         return with_plant_parameters(kept[1], scn)
-    _WORKER_LOOP.kept = None  # the old loop goes before the new one is built (its plant holds a library)
     with _EXCLUSIVE:
         asm = assemble(scn, fmu_path=path)
     asm.master.chunk_steps = WORKER_CHUNK_STEPS
@@ -146,12 +145,11 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
     return asm
 
 
-def offer_loop(task: Mapping[str, Any], fmu_data: bytes, asm: Any) -> None:
-    """Give ``asm``, assembled for ``task`` on this process's copy of the FMU (:func:`local_scenario`), to the
-    first thread of this process that needs that loop (the sweep's client assembled it to warm the build
+def offer_loop(scn: Scenario, path: Path, asm: Any) -> None:
+    """Give ``asm``, assembled for ``scn`` on this process's copy of the FMU at ``path`` (:func:`local_scenario`),
+    to the first thread of this process that needs that loop (the sweep's client assembled it to warm the build
     cache: a worker thread then assembles one loop less in the start-up). It replaces an earlier offer."""
     global _SPARE
-    scn, path = local_scenario(task, fmu_data)
     asm.master.chunk_steps = WORKER_CHUNK_STEPS
     with _SPARE_LOCK:
         _SPARE = (_loop_key(scn, path), asm)
@@ -199,9 +197,8 @@ def local_scenario(task: Mapping[str, Any], fmu_data: bytes) -> tuple[Scenario, 
 
 
 def release_worker_loop() -> None:
-    """Drop this thread's kept loop and the client's offered one (the next point builds a new one)."""
+    """Drop this thread's kept loop (the next point builds a new one)."""
     _WORKER_LOOP.kept = None
-    withdraw_offer()
 
 
 def run_point(task: Mapping[str, Any], fmu_data: bytes, keep: bool = False) -> dict[str, Any]:
