@@ -131,12 +131,11 @@ def write_results_csv(directory: Path, names: Sequence[str], units: Sequence[str
             f.write(header.getvalue())
             width = data.shape[1] if data.ndim == 2 else 1
             chunk_rows = max(1, min(CSV_CHUNK_ROWS, _CSV_CHUNK_BYTES // (_CELL_MAX * width)))
-            buffer = None
+            two_d = data.ndim == 2
+            buffer = ctypes.create_string_buffer(csv_capacity(min(chunk_rows, len(data)), width)) if two_d else None
             for start in range(0, len(data), chunk_rows):
                 chunk = data[start:start + chunk_rows]
-                if buffer is None and data.ndim == 2:
-                    buffer = ctypes.create_string_buffer(csv_capacity(len(chunk), width))
-                text = format_rows(chunk, digits, buffer) if data.ndim == 2 else None
+                text = format_rows(chunk, digits, buffer) if two_d else None
                 if text is None:
                     np.savetxt(f, chunk, delimiter=",", fmt=f"%.{digits}g")
                 else:
