@@ -475,13 +475,12 @@ def animation_figure(r: Results, frames: int = ANIMATION_FRAMES) -> tuple[Figure
     n_arms = int(r.meta.get("n_arms", 2))
     length = float(r.meta.get("object_length", 0.2))
     idx = np.linspace(0, len(r.t) - 1, min(frames, len(r.t))).astype(int)
-    arm_frames = [_arm_frames(r, j, idx) for j in range(1, n_arms + 1)]
+    # the crop holds the arms at every sample, not only at the frames': the same axes for any number of frames
+    arms_anywhere = [_arm_frames(r, j, np.arange(len(r.t))) for j in range(1, n_arms + 1)]
+    arm_frames = [points[idx] for points in arms_anywhere]
     obj = np.c_[r["plant.object.x"], r["plant.object.z"]]
     half = 0.5 * length * np.c_[np.cos(r["plant.object.phi"]), np.sin(r["plant.object.phi"])]
-    # the crop holds the arms at every sample, not only at the frames': the same axes for any number of frames
-    every = np.arange(len(r.t))
-    arms_anywhere = [_arm_frames(r, j, every).reshape(-1, 2) for j in range(1, n_arms + 1)]
-    allpts = np.vstack([*arms_anywhere, obj + half, obj - half,
+    allpts = np.vstack([*(points.reshape(-1, 2) for points in arms_anywhere), obj + half, obj - half,
                         np.c_[r["trajectory.object.x_d"], r["trajectory.object.z_d"]]])
     margin = 0.03
     lo, hi = allpts.min(axis=0) - margin, allpts.max(axis=0) + margin
