@@ -780,7 +780,7 @@ def closed_form_solve_function(config: ForceDistributionConfig, problem: _Proble
     positions, normals, mu, f_max = config.positions, config.normals, config.mu, config.f_max
     w = ca.DM(config.weights.ravel())
     rows = [[1, 0, 1, 0], [0, 1, 0, 1], []]
-    cones = []  # (gradient of the cone row, its index in g)
+    cones = []  # the gradients of the four cone rows, in the order of g (after the three equalities)
     for j in range(2):
         rx = cos * positions[j, 0] - sin * positions[j, 1]
         rz = sin * positions[j, 0] + cos * positions[j, 1]
