@@ -43,7 +43,7 @@ class OwnForkServer(multiprocessing.context.ForkServerContext):
     def __init__(self, preload: Sequence[str]) -> None:
         if isinstance(preload, str) or not all(isinstance(m, str) for m in preload):
             raise TypeError(f"preload: expected a sequence of module names, got {preload!r}")
-        self._server = forkserver.ForkServer()
+        self._server = _StoppableServer()
         self._server.set_forkserver_preload(list(preload))
 
     def Process(self, *args: Any, **kwargs: Any) -> multiprocessing.process.BaseProcess:  # noqa: N802
@@ -65,8 +65,10 @@ class OwnForkServer(multiprocessing.context.ForkServerContext):
     def stop(self) -> None:
         """End the server at once (killed: it may still be importing) and reap it; nothing when not running.
 
-        Its children are not ended: the caller ends them first.
+        Its children are not ended: the caller ends them first. A process asked for afterwards
+        is refused (``OSError``), not forked from a new server.
         """
+        self._server.stopped = True
         pid = self._server._forkserver_pid
         if pid is None:
             return
@@ -75,6 +77,17 @@ class OwnForkServer(multiprocessing.context.ForkServerContext):
         except ProcessLookupError:
             pass
         self._server._stop()  # closes the pipe the server watches, reaps it, removes its socket
+
+
+class _StoppableServer(forkserver.ForkServer):
+    """multiprocessing's fork server, which would start again when asked for a process after its end: not this one."""
+
+    stopped = False
+
+    def ensure_running(self) -> None:
+        if self.stopped:
+            raise OSError("the fork server was stopped")
+        super().ensure_running()
 
 
 class _ServerProcess(multiprocessing.process.BaseProcess):

@@ -4,11 +4,13 @@
 the figures of a run directory (a user's controller without ``e``/``de`` gets
 no phase portraits, a conventional-only run no DSMC portrait, ...) and renders
 them. Matplotlib draws on one core, so a :class:`FigureWorker` of two processes
-renders them, forked from a server that imports matplotlib once for both
-(:mod:`cosim.fork_context`), started before the simulations so that its imports
-are off the critical path: the figures of the main run alone (and the animation) while the
-baseline still runs (:func:`start_ready`), the rest once it is saved
-(:func:`render_all`); the caller never imports matplotlib. Without a worker (one
+renders them, forked from a server that imports matplotlib once for both and
+draws a sample figure (:mod:`cosim.fork_context`, :mod:`cosim.figure_warmup`),
+started before the simulations so that this work is off the critical path; the
+processes are forked as soon as the server is ready. They draw the figures of
+the main run alone (and the animation) while the baseline still runs
+(:func:`start_ready`), the rest once it is saved (:func:`render_all`); the
+caller never imports matplotlib. Without a worker (one
 core, or a caller that does not ask) this process renders them all. Either way
 every figure is the same file: the workers run the same drawing code on the same rows."""
 
@@ -17,9 +19,11 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import os
+import queue
 import signal
 import sys
 import tempfile
+import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -176,9 +180,11 @@ def _watch(parent: int) -> None:
 
 
 #: What the fork server of the figure workers imports: the costly third-party part of what a figure needs
-#: (0.6-0.8 s of CPU, measured), not the toolchain's own modules (see cosim.fork_context).
-SERVER_PRELOAD = ("numpy", "matplotlib", "matplotlib.pyplot", "matplotlib.ticker", "matplotlib.backends.backend_agg",
-                  "PIL.Image", "PIL.PngImagePlugin", "PIL.GifImagePlugin", "concurrent.futures.process")
+#: (0.6-0.8 s of CPU, measured), not the toolchain's own modules (see cosim.fork_context), but for
+#: :mod:`cosim.figure_warmup`, which uses matplotlib alone and draws a figure there, for the workers to start warm.
+#: Not pyplot: the figures are drawn without it (0.19 s of the server's imports, measured).
+SERVER_PRELOAD = ("numpy", "matplotlib", "matplotlib.ticker", "matplotlib.backends.backend_agg", "PIL.Image",
+                  "PIL.PngImagePlugin", "PIL.GifImagePlugin", "concurrent.futures.process", "cosim.figure_warmup")
 
 
 def _ready() -> bool:
@@ -211,8 +217,7 @@ class FigureWorker:
             # Python spawns its workers until it is checked there too.
             from cosim.fork_context import OwnForkServer
 
-            # The server imports matplotlib once while the caller goes on; the processes are forked from it at
-            # the first submit (asked for before, each would wait here for those imports).
+            # The server imports matplotlib once while the caller goes on.
             self._server = OwnForkServer(SERVER_PRELOAD)
             self._server.start()
             context = self._server
@@ -220,13 +225,39 @@ class FigureWorker:
             context = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(processes, mp_context=context, initializer=_worker_init,
                                          initargs=(os.getpid(),))
-        if self._server is None:  # pragma: no cover
-            for _ in range(processes):
-                self._pool.submit(_ready)
         self._submitted: list[Future] = []
         self._closed = False
         self._dir: tempfile.TemporaryDirectory | None = None  # the rows of the tables the jobs read
         self._files: dict[int, tuple[np.ndarray, str]] = {}
+        # Only the dispatcher thread calls the pool's submit, which forks a process (from the server, once it has
+        # imported matplotlib) when no idle one is there: it starts the processes at once, and they do their own
+        # imports while the caller simulates (forked at the first figure, they began drawing 0.15-0.2 s after it
+        # was asked for, measured); the caller's submit never waits for the server.
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()  # (arguments of _render_shared, its future); None ends
+        self._lock = threading.Lock()
+        self._broken: BaseException | None = None  # why the dispatcher ended early
+        self._started = threading.Event()  # every process is forked
+        self._dispatcher = threading.Thread(target=self._dispatch, name="figure-worker-dispatch", daemon=True)
+        self._dispatcher.start()
+
+    def _dispatch(self) -> None:
+        """Start every process of the pool (a trivial job each), then give it each job of :meth:`submit`."""
+        try:
+            for _ in range(self.processes):
+                self._pool.submit(_ready)
+            self._started.set()
+            while (job := self._jobs.get()) is not None:
+                args, future = job
+                if future.set_running_or_notify_cancel():  # not cancelled meanwhile
+                    _chain(self._pool.submit(_render_shared, *args), future)
+        except (OSError, EOFError, RuntimeError, concurrent.futures.BrokenExecutor) as exc:
+            # its server stopped (the worker is closing) or the pool is broken: no job left is drawn
+            with self._lock:
+                self._broken = exc
+            while not self._jobs.empty():
+                job = self._jobs.get_nowait()
+                if job is not None and job[1].set_running_or_notify_cancel():
+                    job[1].set_exception(exc)
 
     @classmethod
     def start(cls, processes: int = 1) -> FigureWorker | None:
@@ -237,7 +268,14 @@ class FigureWorker:
     def submit(self, directory: Path, names: Sequence[str], tables: Tables) -> list[Future]:
         """Render the figures ``names`` of ``directory`` from ``tables`` (see :func:`render_job`)."""
         shared = {run: self._shared(names_rows) for run, names_rows in tables.items()}
-        futures = [self._pool.submit(_render_shared, directory, name, shared) for name in names]
+        futures: list[Future] = []
+        with self._lock:  # the dispatcher either takes these jobs or has ended (and says why)
+            if self._closed or self._broken is not None:
+                why = "it is closed" if self._closed else str(self._broken)
+                raise RuntimeError(f"figure worker: cannot render {', '.join(names)}: {why}")
+            for name in names:
+                futures.append(Future())
+                self._jobs.put(((directory, name, shared), futures[-1]))
         self._submitted += futures
         return futures
 
@@ -266,13 +304,20 @@ class FigureWorker:
         """
         if self._closed:
             return
-        processes = list((self._pool._processes or {}).values())
-        manager = self._pool._executor_manager_thread  # None before the first submit
         try:
             if wait:
                 concurrent.futures.wait(self._submitted)
         finally:  # also when the wait is interrupted: the worker ends either way
-            self._closed = True
+            with self._lock:
+                self._closed = True
+            for future in self._submitted:
+                future.cancel()  # those the dispatcher has not taken (the others are done, or end below)
+            if self._server is not None and not self._started.is_set():
+                self._server.stop()  # the dispatcher may wait for it (importing): its fork fails, and it ends
+            self._jobs.put(None)
+            self._dispatcher.join()
+            processes = list((self._pool._processes or {}).values())
+            manager = self._pool._executor_manager_thread  # None before the first submit
             self._pool.shutdown(wait=False, cancel_futures=True)
             for process in processes:
                 # Every figure is written (renamed into place) before its future is done, so an idle worker
@@ -291,6 +336,20 @@ class FigureWorker:
             if self._dir is not None:
                 self._dir.cleanup()
                 self._dir, self._files = None, {}
+
+
+def _chain(source: Future, target: Future) -> None:
+    """Complete ``target`` (running) as ``source`` completes: its result, its exception, or cancelled."""
+
+    def copy(done: Future) -> None:
+        if done.cancelled():
+            target.set_exception(concurrent.futures.CancelledError(f"{done!r} was cancelled"))
+        elif done.exception() is not None:
+            target.set_exception(done.exception())
+        else:
+            target.set_result(done.result())
+
+    source.add_done_callback(copy)
 
 
 def _render_shared(directory: Path, name: str, shared: Mapping[Path, tuple[list[str], str]]) -> Path:

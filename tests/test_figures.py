@@ -428,6 +428,40 @@ def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
     assert not closing.is_alive(), "the second close() waits for futures that never complete"
 
 
+def test_figure_workers_are_forked_before_the_first_figure_is_asked_for():
+    """Forked as soon as their server has imported matplotlib, warm (its sample figure drawn), not at the first job."""
+    worker = rendering.FigureWorker(2)
+    if worker._server is None:
+        pytest.skip("no fork server on this platform")
+    try:
+        assert worker._started.wait(60)
+        assert len(worker._pool._processes) == 2
+        import cosim.figure_warmup  # noqa: F401  (what the server imports, here too: it draws and writes nothing)
+
+        assert "cosim.figure_warmup" in rendering.SERVER_PRELOAD
+        assert "matplotlib.pyplot" not in rendering.SERVER_PRELOAD
+    finally:
+        worker.close()
+    assert not worker._dispatcher.is_alive()
+
+
+def test_a_worker_closed_while_its_server_imports_ends_at_once_and_refuses_figures(paper_run):
+    """Closed before its processes exist (an early error of the command), it neither waits for the server's
+    imports nor starts a server again; a figure asked for then fails at once."""
+    import time
+
+    worker = rendering.FigureWorker(2)
+    started = time.monotonic()
+    worker.close(wait=False)
+    assert time.monotonic() - started < 5.0
+    assert not worker._dispatcher.is_alive()
+    if worker._server is not None:
+        assert worker._server.server_pid is None
+    assert all(not p.is_alive() for p in (worker._pool._processes or {}).values())
+    with pytest.raises(RuntimeError, match="cannot render forces: it is closed"):
+        worker.submit(paper_run, ["forces"], {})
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
 def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
     """A CLI killed outright (SIGKILL) leaves no worker drawing into a run directory that is then removed.

@@ -47,6 +47,24 @@ def test_processes_are_forked_from_the_own_server_after_its_imports():
     context.stop()  # a second stop does nothing
 
 
+def test_a_stopped_server_forks_nothing_more():
+    """Asked for a process after its end, the context refuses: multiprocessing's would start a new server."""
+    from cosim.fork_context import OwnForkServer
+
+    context = OwnForkServer([])
+    context.start()
+    context.stop()
+    with pytest.raises(OSError, match="fork server was stopped"):
+        context.start()
+    pool = ProcessPoolExecutor(1, mp_context=context)
+    try:
+        with pytest.raises(OSError, match="fork server was stopped"):
+            pool.submit(os.getpid)
+    finally:
+        pool.shutdown()
+    assert context.server_pid is None
+
+
 def test_preload_must_be_module_names():
     from cosim.fork_context import OwnForkServer
 
