@@ -70,24 +70,28 @@ def _csv_library(root: Path) -> ctypes.CDLL | None:
     from fmu_plant.cache import BuildError, CacheError, cached_library
 
     try:
-        lib = ctypes.CDLL(str(cached_library("native", "csv_rows", [_CSV_SOURCE], key_parts=["csv-rows-v1"])))
+        lib = ctypes.CDLL(str(cached_library("native", "csv_rows", [_CSV_SOURCE], key_parts=["csv-rows-v2"])))
     except (BuildError, CacheError, OSError):
         return None
-    lib.format_rows.restype = ctypes.c_int64
-    lib.format_rows.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int32, ctypes.c_char_p,
-                                ctypes.c_int64]
+    table = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int32, ctypes.c_char_p, ctypes.c_int64]
+    for function, extra in ((lib.format_rows, []), (lib.format_rows_snprintf, []),
+                            (lib.format_rows_counting, [ctypes.POINTER(ctypes.c_int64)])):
+        function.restype = ctypes.c_int64
+        function.argtypes = table + extra
+    lib.csv_power_of_ten.restype = ctypes.c_int32
+    lib.csv_power_of_ten.argtypes = [ctypes.c_int32, ctypes.POINTER(ctypes.c_uint64), ctypes.POINTER(ctypes.c_int32)]
     return lib
 
 
 def format_rows(rows: np.ndarray, digits: int = 17, buffer: ctypes.Array | None = None) -> memoryview | None:
     """The CSV text of ``rows`` (2-D) as ``np.savetxt(fmt=f"%.{digits}g", delimiter=",")`` writes it, in C.
 
-    Byte for byte the same (C's printf rounds correctly, as Python's formatting does;
-    every NaN is ``nan``), several times faster; the call releases the GIL. The text
-    is written into ``buffer`` (a ``ctypes`` char array of at least :func:`csv_capacity`
-    bytes, made when None) and returned as a view of it. None when the formatter is not
-    available (no compiler for the build cache) or the C locale's decimal point is not
-    ``.``: the caller formats in Python then.
+    Byte for byte the same (each value's digits correctly rounded, as Python's formatting
+    and C's printf give them; every NaN is ``nan``), many times faster; the call releases
+    the GIL. The text is written into ``buffer`` (a ``ctypes`` char array of at least
+    :func:`csv_capacity` bytes, made when None) and returned as a view of it. None when
+    the formatter is not available (no compiler for the build cache) or the C locale's
+    decimal point is not ``.``: the caller formats in Python then.
     """
     from fmu_plant.cache import cache_root
 
