@@ -7,8 +7,7 @@ in the calling thread as each run finishes, in the order they finish) and
 ``close()``.
 
 * :class:`LocalThreads`: the workers are threads of this process, run by Dask's
-  local threaded scheduler (``dask.threaded``) on a thread pool of the sweep's own
-  (the first point of each thread starts while Dask is imported).
+  local threaded scheduler (``dask.threaded``) on a thread pool of the sweep's own.
   The master's loop in C releases the GIL, so the threads run their points in
   parallel. No process is started and Dask's ``distributed`` is not imported (that
   import and its in-process cluster took 0.4-0.5 s of a sweep's start-up, measured).
@@ -27,7 +26,7 @@ import threading
 import uuid
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from cosim import sweep_worker
@@ -72,54 +71,22 @@ class LocalThreads:
             fut.result()
 
     def run(self, plan: SweepPlan, pending: Sequence[Point], keep_runs: bool, retries: int, on_row: OnRow) -> None:
-        """Run ``pending`` on the threads; ``on_row`` gets each row here as its run finishes.
-
-        The first point of each thread is handed to the pool at once, and Dask's threaded
-        scheduler, imported meanwhile, runs the others on the same pool after them. Importing
-        Dask takes 0.13-0.16 s of a sweep (measured), in which the threads would wait; their
-        loops run in C, without the GIL, while this thread imports it.
-        """
-        head = [(p, self._pool.submit(run_point_retrying, point_task(plan, p), plan.plants[p.plant].data, keep_runs,
-                                      retries))
-                for p in pending[:self.workers]]
-        rest = pending[self.workers:]
-        try:
-            self._run_rest(plan, rest, keep_runs, retries, on_row, head)
-            for p, fut in head:  # those not given to on_row yet, in their order
-                on_row(p, collect(fut.result(), p))
-        except BaseException:
-            for _, fut in head:
-                fut.cancel()
-            raise
-
-    def _run_rest(self, plan: SweepPlan, rest: Sequence[Point], keep_runs: bool, retries: int, on_row: OnRow,
-                  head: list[tuple[Point, Future]]) -> None:
-        """Run ``rest`` with Dask's threaded scheduler; a finished point of ``head`` goes to ``on_row`` (and
-        leaves ``head``) before each row of ``rest``."""
+        """Run ``pending`` on the threads; ``on_row`` gets each row here as its run finishes."""
         import dask.threaded
 
-        def flush() -> None:
-            for item in [item for item in head if item[1].done()]:
-                head.remove(item)
-                on_row(item[0], collect(item[1].result(), item[0]))
-
-        if not rest:
-            return
         # Dask orders independent tasks by their keys, the greatest first: the first point gets the greatest key,
         # so that the points run in their order (as the distributed engine's priorities ask for).
-        keys = [f"tentacle-run-{len(rest) - 1 - i:06d}" for i in range(len(rest))]
-        by_key = dict(zip(keys, rest, strict=True))
+        keys = [f"tentacle-run-{len(pending) - 1 - i:06d}" for i in range(len(pending))]
+        by_key = dict(zip(keys, pending, strict=True))
         # A task is a callable alone: its task data is not a graph of Dask's to look into.
         graph = {key: (functools.partial(run_point_retrying, point_task(plan, p), plan.plants[p.plant].data,
                                          keep_runs, retries),)
                  for key, p in by_key.items()}
 
         def finished(key: str, result: Any, dsk: Any, state: Any, worker_id: Any) -> None:
-            flush()
             p = by_key[key]
             on_row(p, collect(result, p))  # a kept run's table leaves the row there (the scheduler keeps it)
 
-        flush()
         dask.threaded.get(graph, keys, pool=self._pool, callbacks=[(None, None, None, finished, None)])
 
     def close(self) -> None:
