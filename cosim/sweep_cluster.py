@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 import threading
 import uuid
 import warnings
@@ -40,6 +41,8 @@ CONNECT_TIMEOUT_S = 10.0
 LOCAL_WORKERS = ("auto", "threads", "processes")
 #: One BLAS/OpenMP thread per worker process (a worker runs one task at a time): Dask's own defaults.
 _THREAD_CAPS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+#: The interpreter's switch interval (s) while a local sweep's threads run their points (see LocalThreads.run).
+SWITCH_INTERVAL_S = 5e-4
 #: Seconds a worker thread waits for the others to start when the loops are primed.
 _PRIME_TIMEOUT_S = 120.0
 
@@ -87,7 +90,15 @@ class LocalThreads:
             p = by_key[key]
             on_row(p, collect(result, p))  # a kept run's table leaves the row there (the scheduler keeps it)
 
-        dask.threaded.get(graph, keys, pool=self._pool, callbacks=[(None, None, None, finished, None)])
+        # A thread back from a chunk of its loop in C waits for the GIL while the other runs Python (the metrics of
+        # its point, 30-40 ms), up to the interpreter's switch interval: 0.5 ms instead of 5 while the points run
+        # (8-point sweep, 10 interleaved pairs: 1.24 s instead of 1.34 s, a point 0.178 s instead of 0.204 s).
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        try:
+            dask.threaded.get(graph, keys, pool=self._pool, callbacks=[(None, None, None, finished, None)])
+        finally:
+            sys.setswitchinterval(previous)
 
     def close(self) -> None:
         """End the threads' runs within a chunk and wait for the threads."""

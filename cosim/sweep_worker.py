@@ -75,7 +75,8 @@ def point_task(plan: SweepPlan, p: Point) -> dict[str, Any]:
 
 #: Steps of a worker's loop in C between its returns to Python (``Master.chunk_steps``): a worker shows no
 #: progress, and each return takes the GIL, for which a thread waits up to the interpreter's switch interval
-#: (5 ms) while another thread runs Python (the metrics of its point); a cancel lands within these steps.
+#: (5 ms by default, 0.5 ms in a local sweep: cosim.sweep_cluster.SWITCH_INTERVAL_S) while another thread runs
+#: Python (the metrics of its point); a cancel lands within these steps.
 WORKER_CHUNK_STEPS = 1024
 #: The names of a local cluster's worker threads: ``THREAD_PREFIX_N`` (:mod:`cosim.sweep_cluster`).
 THREAD_PREFIX = "tentacle-sweep"

@@ -302,10 +302,16 @@ def test_worker_threads_give_the_rows_of_runs_one_after_another(tmp_path, method
     """
     sets = [*SHORT, f"force_distribution.method={method}"] + (["simulation.stop=0.05"] if method == "ipopt" else [])
     plan = plan_sweep(None, ["object.m=0.8:1.4:4"], sets)
+    from cosim.sweep_cluster import SWITCH_INTERVAL_S
+
     finished: list[int] = []
+    intervals: list[float] = []
+    before = sys.getswitchinterval()
     report = run_sweep(plan, tmp_path / "threads", workers=2, local_workers="threads", show_progress=False,
-                       figure=False, on_result=lambda row: finished.append(row["run"]))
+                       figure=False, on_result=lambda row: (finished.append(row["run"]),
+                                                            intervals.append(sys.getswitchinterval())))
     assert report.cluster == "local cluster of 2 worker threads" and report.counts["ok"] == 4
+    assert intervals == [SWITCH_INTERVAL_S] * 4 and sys.getswitchinterval() == before  # while the points run only
     assert sorted(finished[:2]) == [0, 1]  # the points start in their order, one on each thread
     expected = _sequential_rows(plan)
     assert [{k: v for k, v in r.items() if k not in _TIMING} for r in report.rows] == \
