@@ -63,6 +63,10 @@ class LocalThreads:
             raise SweepError(f"workers: expected an integer >= 1, got {workers!r}")
         self.workers = workers
         self.label = f"local cluster of {workers} worker threads"
+        # Dask's scheduler imported here, in the cluster's start-up (0.13-0.16 s, measured), as the
+        # distributed engine imports distributed in its own
+        import dask.threaded  # noqa: F401
+
         sweep_worker.allow_thread_runs()
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix=sweep_worker.THREAD_PREFIX)
 
