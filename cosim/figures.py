@@ -317,6 +317,9 @@ def object_path_figure(r: Results, baseline: Results | None = None) -> Figure:
     if vals.size:
         # the t = 0 sample is left out: on the path it is round-off (1e-12 mm) and would add decades of nothing
         ae.set_yscale("log")
+        # minor ticks and grid at 2 and 5 of each decade, not at every one of 2..9: over the paper run's 7 decades
+        # those were 60 ticks, a fifth of the figure's CPU time (measured), and a band of grey lines
+        ae.yaxis.set_minor_locator(matplotlib.ticker.LogLocator(base=10.0, subs=(2.0, 5.0)))
         ae.set_ylim(float(vals.min()) / 2.0, float(vals.max()) * 2.0)
     period = r.meta.get("period_s")
     if period:
