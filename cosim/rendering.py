@@ -128,7 +128,9 @@ def render_job(directory: Path, name: str, tables: Tables | None = None) -> Path
         return f.fig_mass_estimate(main, out)
     if name == ANIMATION:
         _log.info("rendering %s ...", shown_path(directory / "animation.gif"))
-        return f.animate(main, directory)
+        from cosim.animation import animate
+
+        return animate(main, directory)
     raise ValueError(f"figure: expected one of the names of figure_jobs(), got {name!r}")
 
 

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from figure_util import assert_labels_inside, assert_no_overlapping_labels  # noqa: E402
 
-from cosim import figures, rendering  # noqa: E402
+from cosim import animation, figures, rendering  # noqa: E402
 from cosim.metrics import MASS_ESTIMATE  # noqa: E402
 
 
@@ -87,7 +87,7 @@ def test_every_figure_of_the_default_run_is_written(paper_run):
     names = {p.name for p in (paper_run / "figures").iterdir()}
     assert names == {"fig08_gain_k.png", "fig09_errors.png", "fig10_phase_conventional.png",
                      "fig11_phase_dsmc.png", "fig12_object_path.png", "forces.png"}
-    gif = figures.animate(figures.Results(paper_run), paper_run, frames=4)
+    gif = animation.animate(figures.Results(paper_run), paper_run, frames=4)
     assert gif.read_bytes()[:6] == b"GIF89a"
     for name in names:
         pixels = plt.imread(paper_run / "figures" / name)
@@ -252,7 +252,7 @@ def test_mass_estimate_has_no_offset_axis_and_a_linear_time_axis(estimated_run):
 
 def test_animation_labels_the_arms_marks_the_bases_and_crops(paper_run):
     r = figures.Results(paper_run)
-    fig, _anim = figures.animation_figure(r, frames=10)
+    fig, _anim = animation.animation_figure(r, frames=10)
     ax = fig.axes[0]
     texts = {t.get_text() for t in ax.texts}
     assert {"arm 1 base", "arm 2 base"} <= texts
@@ -267,7 +267,7 @@ def test_animation_labels_the_arms_marks_the_bases_and_crops(paper_run):
     (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
     assert box.height / box.width == pytest.approx((y1 - y0) / (x1 - x0), rel=0.02)
     # and the limits hug what moves (a 3 cm margin, plus room for the base labels)
-    pts = np.vstack([figures._arm_points(r, j, k) for j in (1, 2) for k in range(0, r.t.size, 50)])
+    pts = np.vstack([animation._arm_points(r, j, k) for j in (1, 2) for k in range(0, r.t.size, 50)])
     assert x0 >= pts[:, 0].min() - 0.05 and x1 <= max(pts[:, 0].max(), r["trajectory.object.x_d"].max()) + 0.15
     plt.close(fig)
 
@@ -321,10 +321,10 @@ def test_gif_palette_lookup_is_the_nearest_entry_for_packed_pixels():
     palette = rng.integers(0, 256, size=(40, 3)).astype(np.uint8)
     rgba = rng.integers(0, 256, size=(30, 50, 4)).astype(np.uint8)
     rgba[:5] = rgba[5:10]  # colours met twice: the second time from the table
-    packed = figures._packed(rgba)
+    packed = animation._packed(rgba)
     assert packed.shape == (30, 50)
-    np.testing.assert_array_equal(figures._unpacked(packed), rgba[..., :3])
-    lookup = figures._PaletteLookup(palette)
+    np.testing.assert_array_equal(animation._unpacked(packed), rgba[..., :3])
+    lookup = animation._PaletteLookup(palette)
     got = lookup(packed.ravel())
     pixels = rgba[..., :3].reshape(-1, 3).astype(np.int64)
     dist = ((pixels[:, None, :] - palette[None, :, :].astype(np.int64)) ** 2).sum(axis=2)
@@ -348,7 +348,7 @@ def test_gif_frames_decode_to_the_frames_written(tmp_path):
         frames.append(frame)
     frames.append(frames[-1].copy())  # a frame like the one before
     frames.append(np.zeros_like(frames[0]))  # every pixel changes
-    path = figures.write_gif(tmp_path / "a.gif", palette, frames, fps=10)
+    path = animation.write_gif(tmp_path / "a.gif", palette, frames, fps=10)
     decoded = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(Image.open(io.BytesIO(path.read_bytes())))]
 
     def distinct(images):  # a GIF may hold a frame equal to the one before as a longer duration of it
