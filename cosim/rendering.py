@@ -243,7 +243,13 @@ class FigureWorker:
         self._dispatcher.start()
 
     def _dispatch(self) -> None:
-        """Start every process of the pool (a trivial job each), then give it each job of :meth:`submit`."""
+        """Start every process of the pool (a trivial job each), then give it each job of :meth:`submit`.
+
+        Whatever ends this thread early (its server stopped as the worker closes, a broken
+        pool, anything else) is the error of every job not drawn, the one in hand too: no
+        future is left waiting, and :meth:`submit` refuses new jobs with it.
+        """
+        future: Future | None = None
         try:
             for _ in range(self.processes):
                 self._pool.submit(_ready)
@@ -252,10 +258,12 @@ class FigureWorker:
                 args, future = job
                 if future.set_running_or_notify_cancel():  # not cancelled meanwhile
                     _chain(self._pool.submit(_render_shared, *args), future)
-        except (OSError, EOFError, RuntimeError, concurrent.futures.BrokenExecutor) as exc:
-            # its server stopped (the worker is closing) or the pool is broken: no job left is drawn
+                future = None
+        except BaseException as exc:  # noqa: BLE001 - a thread's end: its error goes to the futures, as the pool's own do
             with self._lock:
                 self._broken = exc
+            if future is not None:
+                future.set_exception(exc)
             while not self._jobs.empty():
                 job = self._jobs.get_nowait()
                 if job is not None and job[1].set_running_or_notify_cancel():

@@ -462,6 +462,30 @@ def test_a_worker_closed_while_its_server_imports_ends_at_once_and_refuses_figur
         worker.submit(paper_run, ["forces"], {})
 
 
+def test_a_broken_pool_fails_the_figure_asked_for_and_refuses_the_next(paper_run):
+    """A pool that breaks (a worker process died) is the error of the figure in hand: its future does not wait."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    worker = rendering.FigureWorker(1)
+    try:
+        assert worker._started.wait(60)
+        real_submit = worker._pool.submit
+
+        def broken(fn, *args, **kwargs):
+            if fn is rendering._render_shared:
+                raise BrokenProcessPool("a worker process died")
+            return real_submit(fn, *args, **kwargs)
+
+        worker._pool.submit = broken
+        (future,) = worker.submit(paper_run, ["forces"], {})
+        with pytest.raises(BrokenProcessPool, match="a worker process died"):
+            future.result(timeout=30)
+        with pytest.raises(RuntimeError, match="cannot render gain: a worker process died"):
+            worker.submit(paper_run, ["gain"], {})
+    finally:
+        worker.close()
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
 def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
     """A CLI killed outright (SIGKILL) leaves no worker drawing into a run directory that is then removed.
