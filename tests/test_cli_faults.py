@@ -212,7 +212,13 @@ def test_second_run_refused_while_the_first_is_writing(tmp_path):
     out = tmp_path / "results"
     a = Running("run", "--out", str(out), *MEDIUM, "--no-figures")
     a.wait_for("dsmc run [")
-    b = cli("run", "--out", str(out), *SHORT)
+    # Held there (stopped, its lock held) while the second run starts: the first one's 0.3 s of simulating and
+    # writing left is shorter than the second's start-up, which then found the directory free now and then.
+    os.kill(a.proc.pid, signal.SIGSTOP)
+    try:
+        b = cli("run", "--out", str(out), *SHORT)
+    finally:
+        os.kill(a.proc.pid, signal.SIGCONT)
     assert b.returncode == 2 and f"pid {a.proc.pid}" in b.stderr and "Traceback" not in b.stderr, b.stderr
     rc, err = a.finish()
     assert rc == 0, err
