@@ -15,6 +15,12 @@ modules only: a child runs with its owner's ``sys.path`` (set after the fork),
 and the toolchain's own modules imported then come from where its owner's do,
 whatever the server's ``sys.path`` would have found.
 
+A server may also run a warm-up (``warm_up``) before it serves: the figure
+workers' server draws a figure, so that the workers inherit matplotlib's font
+look-ups and mathtext's grammar instead of each making them. It runs as source code in the
+server, not as a module: a module of the toolchain imported there would be the
+children's, found on the server's ``sys.path``.
+
 Import this module only where the method exists (``"forkserver" in
 multiprocessing.get_all_start_methods()``; not on Windows).
 """
@@ -26,7 +32,8 @@ import multiprocessing
 import multiprocessing.context
 import os
 import signal
-from collections.abc import Sequence
+import types
+from collections.abc import Callable, Sequence
 from multiprocessing import forkserver, popen_forkserver, reduction, spawn, util
 from multiprocessing.context import set_spawning_popen
 from typing import Any
@@ -38,13 +45,25 @@ class OwnForkServer(multiprocessing.context.ForkServerContext):
     Pass it as ``mp_context`` (e.g. to :class:`concurrent.futures.ProcessPoolExecutor`).
     :meth:`start` starts the server at once (it imports ``preload`` on its own while
     the caller goes on; a process asked for meanwhile waits for it); :meth:`stop` ends it.
+
+    Parameters
+    ----------
+    preload : sequence of str
+        The modules the server imports (third-party ones: see the module docstring).
+    warm_up : callable, optional
+        A function the server calls before it serves, whose effects (caches, loaded
+        files) its children inherit. Its source is run there, not its module: a
+        function of a module's top level that refers to no name of that module
+        (it imports what it uses). An error in it is ignored: the server serves
+        without; Ctrl-C does not end the server meanwhile (its owner ends it).
     """
 
-    def __init__(self, preload: Sequence[str]) -> None:
+    def __init__(self, preload: Sequence[str], warm_up: Callable[[], object] | None = None) -> None:
         if isinstance(preload, str) or not all(isinstance(m, str) for m in preload):
             raise TypeError(f"preload: expected a sequence of module names, got {preload!r}")
         self._server = _StoppableServer()
-        self._server.set_forkserver_preload(list(preload))
+        modules = list(preload) if warm_up is None else _PreloadAndWarmUp(preload, _warm_up_code(warm_up))
+        self._server.set_forkserver_preload(modules)
 
     def Process(self, *args: Any, **kwargs: Any) -> multiprocessing.process.BaseProcess:  # noqa: N802
         """A process (as ``multiprocessing.Process`` takes) forked from this context's server."""
@@ -88,6 +107,37 @@ class _StoppableServer(forkserver.ForkServer):
         if self.stopped:
             raise OSError("the fork server was stopped")
         super().ensure_running()
+
+
+def _warm_up_code(warm_up: Callable[[], object]) -> str:
+    """Python source that defines ``warm_up`` and calls it, ignoring its errors and Ctrl-C."""
+    if (not isinstance(warm_up, types.FunctionType) or warm_up.__qualname__ != warm_up.__name__
+            or warm_up.__name__ == "<lambda>" or warm_up.__closure__):
+        raise TypeError(f"warm_up: expected a function of a module's top level, got {warm_up!r}")
+    import inspect
+
+    source = inspect.getsource(warm_up)
+    code = (f"import signal as _signal\n_signal.signal(_signal.SIGINT, _signal.SIG_IGN)\n{source}\n"
+            f"try:\n    {warm_up.__name__}()\nexcept Exception:\n    pass\n")
+    compile(code, inspect.getsourcefile(warm_up) or "<warm_up>", "exec")  # a syntax error here, not in the server
+    return code
+
+
+class _PreloadAndWarmUp(list):
+    """The server's modules (a list of names), and the warm-up it runs first.
+
+    ``multiprocessing.forkserver`` starts the server with the command
+    ``main(..., <repr of the preload list>, ...)``: this list's repr is an
+    expression that runs the warm-up, then is the list of names (checked on
+    Python 3.11-3.13, as the rest of this module).
+    """
+
+    def __init__(self, modules: Sequence[str], code: str) -> None:
+        super().__init__(modules)
+        self.code = code
+
+    def __repr__(self) -> str:
+        return f"(exec({self.code!r}, {{'__name__': '__warm_up__'}}), {list(self)!r})[1]"
 
 
 class _ServerProcess(multiprocessing.process.BaseProcess):

@@ -5,7 +5,7 @@ the figures of a run directory (a user's controller without ``e``/``de`` gets
 no phase portraits, a conventional-only run no DSMC portrait, ...) and renders
 them. Matplotlib draws on one core, so a :class:`FigureWorker` of two processes
 renders them, forked from a server that imports matplotlib once for both and
-draws a sample figure (:mod:`cosim.fork_context`, :mod:`cosim.figure_warmup`),
+draws a figure (:mod:`cosim.fork_context`, :func:`warm_up_figure_server`),
 started before the simulations so that this work is off the critical path; the
 processes are forked as soon as the server is ready. They draw the figures of
 the main run alone (and the animation) while the baseline still runs
@@ -182,11 +182,68 @@ def _watch(parent: int) -> None:
 
 
 #: What the fork server of the figure workers imports: the costly third-party part of what a figure needs
-#: (0.6-0.8 s of CPU, measured), not the toolchain's own modules (see cosim.fork_context), but for
-#: :mod:`cosim.figure_warmup`, which uses matplotlib alone and draws a figure there, for the workers to start warm.
-#: Not pyplot: the figures are drawn without it (0.19 s of the server's imports, measured).
-SERVER_PRELOAD = ("numpy", "matplotlib", "matplotlib.ticker", "matplotlib.backends.backend_agg", "PIL.Image",
-                  "PIL.PngImagePlugin", "PIL.GifImagePlugin", "concurrent.futures.process", "cosim.figure_warmup")
+#: (0.6-0.8 s of CPU, measured), not the toolchain's own modules (see cosim.fork_context). Not pyplot: the figures
+#: are drawn without it (0.19 s of the server's imports, measured).
+SERVER_PRELOAD = ("numpy", "matplotlib", "matplotlib.ticker", "matplotlib.backends.backend_agg",
+                  "matplotlib.figure", "PIL.Image", "PIL.PngImagePlugin", "PIL.GifImagePlugin",
+                  "concurrent.futures.process")
+
+
+def warm_up_figure_server() -> None:
+    """Draw and encode, to memory, a figure with what :mod:`cosim.figures` draws: in the workers' fork server.
+
+    The workers forked from it then inherit what a process's first figure
+    loads (0.1-0.15 s of CPU per worker, measured): the font look-ups at the
+    figures' sizes, mathtext's grammar, the modules drawing imports on first use,
+    Pillow's PNG and GIF encoders (matplotlib reopens its font files in a forked
+    child, and a formula parsed here is not a worker's: their parsers differ). Self-contained
+    (run as source in the server, see :class:`cosim.fork_context.OwnForkServer`):
+    it imports what it uses and leaves no figure or setting behind.
+    """
+    import io
+
+    import matplotlib
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image, PngImagePlugin
+
+    # one of each: the text sizes, mathtext's symbols, a log axis, legends, boxed labels (not more: each formula
+    # or tick costs the server as much as a worker, and only what a process loads once is inherited)
+    fig = Figure(figsize=(4.0, 3.0))
+    FigureCanvasAgg(fig)
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        ax = fig.subplots()
+    t = np.linspace(0.0, 1.0, 50)
+    ax.plot(t, np.logspace(-2.0, 0.0, t.size), lw=1.2, drawstyle="steps-post", label=r"$s^* = \dot e + \sigma e$")
+    ax.plot(t[0], 0.1, "o", color="tab:green", label="start")
+    ax.plot(t, t + 0.01, "k--", lw=1)
+    ax.plot([0.5], [0.5], "s", ms=9, color="0.2")
+    ax.axhline(0.5, color="tab:red", ls=":", lw=1)
+    ax.axvspan(0.0, 0.1, color="0.85", zorder=0)
+    ax.annotate("arm 1 base", (0.5, 0.5), xytext=(0, -11), textcoords="offset points", ha="center", va="top",
+                fontsize=8, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$\dot e_5^1$ [mrad]")
+    ax.set_title("t = 0.00 s", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="best")
+    fig.legend(["x"], fontsize=8, loc="lower center")
+    fig.suptitle("Fig. 8", fontsize=11)
+    fig.set_dpi(110)  # cosim.figures.PNG_DPI
+    fig.canvas.draw()
+    rgb = np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", "warm-up")
+    image = Image.fromarray(rgb)
+    image.save(io.BytesIO(), format="png", dpi=(110, 110), pnginfo=info, compress_level=3)
+    palette = image.crop((0, 0, 32, 32)).quantize(colors=126, method=Image.Quantize.MEDIANCUT).getpalette()
+    frame = Image.fromarray(np.zeros((8, 8), dtype=np.uint8), mode="P")
+    frame.putpalette(palette)
+    frame.save(io.BytesIO(), format="GIF", save_all=True, append_images=[frame.copy()], duration=83, loop=0,
+               optimize=False, transparency=1)
+
+
 
 
 def _ready() -> bool:
@@ -219,8 +276,8 @@ class FigureWorker:
             # Python spawns its workers until it is checked there too.
             from cosim.fork_context import OwnForkServer
 
-            # The server imports matplotlib once while the caller goes on.
-            self._server = OwnForkServer(SERVER_PRELOAD)
+            # The server imports matplotlib and draws a figure once while the caller goes on.
+            self._server = OwnForkServer(SERVER_PRELOAD, warm_up=warm_up_figure_server)
             self._server.start()
             context = self._server
         else:  # pragma: no cover - Windows, Python 3.14+: spawned, each importing everything, all started now

@@ -429,17 +429,14 @@ def test_a_worker_ended_at_once_then_closed_again_returns(paper_run, tmp_path):
 
 
 def test_figure_workers_are_forked_before_the_first_figure_is_asked_for():
-    """Forked as soon as their server has imported matplotlib, warm (its sample figure drawn), not at the first job."""
+    """Forked as soon as their server has imported matplotlib and drawn its figure, not at the first job."""
     worker = rendering.FigureWorker(2)
     if worker._server is None:
         pytest.skip("no fork server on this platform")
     try:
         assert worker._started.wait(60)
         assert len(worker._pool._processes) == 2
-        import cosim.figure_warmup  # noqa: F401  (what the server imports, here too: it draws and writes nothing)
-
-        assert "cosim.figure_warmup" in rendering.SERVER_PRELOAD
-        assert "matplotlib.pyplot" not in rendering.SERVER_PRELOAD
+        assert "matplotlib.pyplot" not in rendering.SERVER_PRELOAD  # (the warm-up: test_figure_server_warm_up.py)
     finally:
         worker.close()
     assert not worker._dispatcher.is_alive()

@@ -72,3 +72,59 @@ def test_preload_must_be_module_names():
         OwnForkServer("numpy")
     with pytest.raises(TypeError, match="expected a sequence of module names"):
         OwnForkServer(["numpy", 3])
+
+
+WARMED = "COSIM_TEST_WARMED_BY"  # set by _mark_warmed in the server: its children inherit the environment
+
+
+def _mark_warmed() -> None:
+    import os
+
+    os.environ["COSIM_TEST_WARMED_BY"] = str(os.getpid())
+
+
+def _fail_warming() -> None:
+    raise RuntimeError("a warm-up that fails")
+
+
+def _warmed_by() -> tuple[int, str | None]:
+    return os.getppid(), os.environ.get(WARMED)
+
+
+def test_the_warm_up_runs_in_the_server_before_it_forks():
+    from cosim.fork_context import OwnForkServer
+
+    assert WARMED not in os.environ
+    context = OwnForkServer([PRELOADED], warm_up=_mark_warmed)
+    server = context.start()
+    try:
+        with ProcessPoolExecutor(1, mp_context=context) as pool:
+            parent, warmed_by = pool.submit(_warmed_by).result(timeout=60)
+        assert parent == server and warmed_by == str(server)
+    finally:
+        context.stop()
+    assert WARMED not in os.environ  # run there, not here
+
+
+def test_a_failing_warm_up_leaves_the_server_serving():
+    from cosim.fork_context import OwnForkServer
+
+    context = OwnForkServer([PRELOADED], warm_up=_fail_warming)
+    server = context.start()
+    try:
+        with ProcessPoolExecutor(1, mp_context=context) as pool:
+            facts = pool.submit(_child_facts).result(timeout=60)
+        assert facts[0] == server and facts[1]  # forked by the server, after its imports
+    finally:
+        context.stop()
+
+
+def test_warm_up_must_be_a_function_of_a_modules_top_level():
+    from cosim.fork_context import OwnForkServer
+
+    def nested() -> None:
+        pass
+
+    for bad in (lambda: None, nested, print, "os.getpid"):
+        with pytest.raises(TypeError, match="expected a function of a module's top level"):
+            OwnForkServer([PRELOADED], warm_up=bad)
