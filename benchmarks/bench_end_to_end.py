@@ -18,6 +18,12 @@ with ``--no-figures``: its simulations run alone on the cores (in the full
 command the figure workers draw beside the baseline and slow it down), and the
 full command's wall time is also given over those.
 
+It also measures the CPU seconds of each command with every process it started
+(the figure workers and their fork server are reaped within it, so they count),
+and prints the least wall time that CPU allows on this machine's cores: a
+command that needs more CPU than its ratio target leaves cannot meet it by
+moving work earlier or later.
+
     python benchmarks/bench_end_to_end.py [--repeats 3] [--scenario NAME]
 """
 
@@ -26,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -36,16 +43,25 @@ from pathlib import Path
 PHASES = ("build", "simulation", "metrics", "csv", "figures")  # figures: with the animation
 
 
-def run_once(out: Path, scenario: str | None, env: dict[str, str], *extra: str) -> tuple[float, dict]:
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's ended and reaped children, and of theirs."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_once(out: Path, scenario: str | None, env: dict[str, str], *extra: str) -> tuple[float, float, dict]:
+    """Run the command once: (its wall seconds, its CPU seconds with its processes', its summary.json)."""
     cmd = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out), "--quiet", *extra]
     if scenario:
         cmd.insert(4, scenario)
+    cpu = _children_cpu()
     started = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - started
+    cpu = _children_cpu() - cpu
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr}")
-    return wall, json.loads((out / "summary.json").read_text())
+    return wall, cpu, json.loads((out / "summary.json").read_text())
 
 
 def simulations(summary: dict) -> float:
@@ -74,18 +90,20 @@ def main() -> None:
         no_bytecode = env.pop("PYTHONDONTWRITEBYTECODE", None)
         env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
         run_once(tmp / "warm", args.scenario, env)  # fills the build and bytecode caches: the repeats are warm
-        totals, sims, phases, startups = [], [], {p: [] for p in PHASES}, []
-        bare_totals, bare_sims = [], []
+        totals, sims, phases, startups, cpus = [], [], {p: [] for p in PHASES}, [], []
+        bare_totals, bare_sims, bare_cpus = [], [], []
         for i in range(args.repeats):
             # the same command without figures, just before: its simulations run alone (no figure worker beside)
-            wall, summary = run_once(tmp / f"bare{i}", args.scenario, env, "--no-figures")
+            wall, cpu, summary = run_once(tmp / f"bare{i}", args.scenario, env, "--no-figures")
             bare_totals.append(wall)
+            bare_cpus.append(cpu)
             bare_sims.append(simulations(summary))
             out = tmp / f"run{i}"
-            wall, summary = run_once(out, args.scenario, env)
+            wall, cpu, summary = run_once(out, args.scenario, env)
             sim = simulations(summary)
             timings = summary["timings_s"]
             totals.append(wall)
+            cpus.append(cpu)
             sims.append(sim)
             for p in PHASES:
                 phases[p].append(timings.get(p, 0.0))
@@ -101,8 +119,15 @@ def main() -> None:
     print(f"  simulations           {med(sims):7.2f} s   (wall_time_s of the runs)")
     print(f"  ratio                 {med([t / s for t, s in zip(totals, sims, strict=True)]):7.2f}   (target <= 3)")
     print(f"  the same without figures (--no-figures, interleaved): {med(bare_totals):.2f} s end to end, simulations "
-          f"{med(bare_sims):.2f} s (alone on the cores); the full command over those: "
+          f"{med(bare_sims):.2f} s (alone on the cores), ratio "
+          f"{med([t / s for t, s in zip(bare_totals, bare_sims, strict=True)]):.2f}; the full command over those: "
           f"{med([t / s for t, s in zip(totals, bare_sims, strict=True)]):.2f}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    floor = [max(c / cores, b) / s for c, b, s in zip(cpus, bare_totals, sims, strict=True)]
+    print(f"  CPU (the command and every process it started): {med(cpus):.2f} s, {med(bare_cpus):.2f} s without "
+          f"figures, so the figures take {med([c - b for c, b in zip(cpus, bare_cpus, strict=True)]):.2f} s; "
+          f"on {cores} cores the full command needs at least {med([c / cores for c in cpus]):.2f} s, and at least "
+          f"the command without figures: ratio >= {med(floor):.2f} whatever the order of its work")
     print("  split:")
     print(f"    start-up/imports/exit {med(startups):7.2f} s")
     for p in PHASES:
