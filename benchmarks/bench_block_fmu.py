@@ -38,7 +38,7 @@ def main() -> None:
     parser.add_argument("--scenario", default="paper-estimated")
     args = parser.parse_args()
     os.environ.setdefault("TENTACLE_COSIM_CACHE", tempfile.mkdtemp(prefix="bench-block-fmu-"))
-    from cosim.run import assemble
+    from cosim.assembly import assemble
     from fmu_plant.block_fmu import build_block_fmu
 
     rec = record_closed_loop(args.scenario, 2.0)

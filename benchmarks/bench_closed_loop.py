@@ -39,7 +39,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from cosim.run import assemble, divergence_check, plant_fmu_path
+from cosim.assembly import assemble, plant_fmu_path
+from cosim.run import divergence_check
 from cosim.scenario import load
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.run import assemble, block_configs
+from cosim.assembly import assemble, block_configs
 from cosim.scenario import load
 from cosim.ssp_compare import aligned, container_table, fmpy_table, master_table
 from cosim.ssp_export import export_ssp

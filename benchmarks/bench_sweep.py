@@ -164,7 +164,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="pairs of measurements (default 3; the median is kept)")
     args = ap.parse_args()
 
-    from cosim.run import assemble
+    from cosim.assembly import assemble
     from cosim.sweep_plan import plan_sweep
     from cosim.sweep_table import METRICS
 

@@ -564,7 +564,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenario", default="paper", help="scenario whose path is searched (default: paper)")
     parser.add_argument("--json", action="store_true", help="print every candidate as JSON")
     args = parser.parse_args(argv)
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     cfg = replace(block_configs(load(args.scenario)).trajectory, bases=None, q0=None)
     xs = np.round(np.arange(0.08, 0.1201, 0.01), 3)

@@ -49,8 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.assembly import block_configs, in_section
 from cosim.recorder import read_results_csv, write_atomic, write_json
-from cosim.run import block_configs, in_section
 from cosim.scenario import Scenario, ScenarioError, load, parse_set
 
 __all__ = [
@@ -102,11 +102,11 @@ def _h(scn: Scenario, gains: Any) -> tuple[np.ndarray, str]:
 
 
 def plant_parameter_vector(scn: Scenario, model: Any, configs: Any) -> np.ndarray:
-    """The plant's parameter vector as :func:`cosim.run.assemble` sets it for a run.
+    """The plant's parameter vector as :func:`cosim.assembly.assemble` sets it for a run.
 
     Geometry from the trajectory (bases, element length), start angles from ``[start]``, the
     lightweight plant's ``M, C`` equal to the controller's, then
-    ``plant.parameters`` on top (:func:`cosim.run.plant_parameters`).
+    ``plant.parameters`` on top (:func:`cosim.assembly.plant_parameters`).
 
     Parameters
     ----------
@@ -114,8 +114,8 @@ def plant_parameter_vector(scn: Scenario, model: Any, configs: Any) -> np.ndarra
         The scenario.
     model : fmu_plant.model.PlantModel
         The plant model of ``plant.arm_model``.
-    configs : cosim.run.BlockConfigs
-        The scenario's block configurations (:func:`cosim.run.block_configs`).
+    configs : cosim.assembly.BlockConfigs
+        The scenario's block configurations (:func:`cosim.assembly.block_configs`).
 
     Returns
     -------
@@ -127,7 +127,7 @@ def plant_parameter_vector(scn: Scenario, model: Any, configs: Any) -> np.ndarra
     ScenarioError
         A ``plant.parameters`` name the model does not have.
     """
-    from cosim.run import plant_parameters
+    from cosim.assembly import plant_parameters
 
     params = plant_parameters(scn, configs)
     vec = model.default_parameters()

@@ -1,6 +1,6 @@
 """``tentacle-cosim export-ssp``: a scenario's closed loop as an SSP 1.0 archive.
 
-One source of truth: the scenario is assembled as for a run (:func:`cosim.run.assemble`),
+One source of truth: the scenario is assembled as for a run (:func:`cosim.assembly.assemble`),
 and the archive holds the assembled master's plant and blocks, its connections,
 the plant parameters it sets and its step and ordering. Each Python block goes
 in as its Co-Simulation FMU (:func:`fmu_plant.block_fmu.build_block_fmu`, same
@@ -16,7 +16,7 @@ from pathlib import Path
 from cosim.ssp_format import Component, Experiment, SspError, System, fmu_connectors, write_ssp
 from cosim.ssp_run import META_MEMBER, SCENARIO_MEMBER
 
-#: The kinds of block a scenario's master holds, by block name (cosim.run's names).
+#: The kinds of block a scenario's master holds, by block name (cosim.assembly.s names).
 BLOCK_KINDS = ("trajectory", "load", "force", "controller")
 
 
@@ -45,8 +45,8 @@ def export_ssp(scn: object, out: str | Path, fmi: str = "2", force: bool = False
         a multi-rate controller (``simulation.controller_every`` > 1), a block FMU whose signals differ
         from its Python block's.
     """
+    from cosim.assembly import assemble, block_configs
     from cosim.fmu_block import read_description
-    from cosim.run import assemble, block_configs
     from fmu_plant.block_fmu import build_block_fmu
     from fmu_plant.build import build_fmu
     from fmu_plant.model import ModelSpec

@@ -161,8 +161,8 @@ def run_ssp_assembly(asm: SspAssembly, check: Any = None, progress: Any = None) 
 
 
 def _check_record_size(asm: SspAssembly, n_signals: int) -> None:
-    """Refuse a run whose table would exceed :data:`cosim.run.MAX_RECORD_BYTES` (the same limit as a scenario's)."""
-    from cosim.run import MAX_RECORD_BYTES
+    """Refuse a run whose table would exceed :data:`cosim.assembly.MAX_RECORD_BYTES` (a scenario run's limit)."""
+    from cosim.assembly import MAX_RECORD_BYTES
 
     rows = int(round((asm.stop - asm.start) / asm.master.step)) + 1
     size = rows * (1 + n_signals) * 8
@@ -201,8 +201,9 @@ def run_ssp_file(path: str | Path, out: str | Path, step: float | None = None, s
     """Run the SSP at ``path`` and write ``results.csv``, ``summary.json`` (and figures) into ``out``."""
     from cosim.interrupt import StopRequest
     from cosim.outdir import RunDirectory
+    from cosim.progress import Progress
     from cosim.recorder import write_atomic, write_json, write_results_csv
-    from cosim.run import Progress, divergence_check, metric_spec, save_run
+    from cosim.run import divergence_check, metric_spec, save_run
     from cosim.ssp_read import read_ssp
 
     stop_request = stop_request or StopRequest()

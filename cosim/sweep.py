@@ -190,7 +190,7 @@ def _warm_up(plan: SweepPlan, point: Point) -> tuple[Scenario, Path, Any]:
     assembly, None when the point cannot be assembled (it fails on its worker too, and
     is recorded there).
     """
-    from cosim.run import assemble
+    from cosim.assembly import assemble
 
     scn, path = sweep_worker.local_scenario(point_task(plan, point), plan.plants[point.plant].data)
     try:

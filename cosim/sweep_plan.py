@@ -349,7 +349,7 @@ def _fmu_parameters(path: Path) -> dict[str, tuple[float | None, float | None, s
 
 def _check_blocks(scn: Scenario) -> None:
     """Build the blocks' configurations as a run does (cheap, no code generation)."""
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     block_configs(scn)
 
@@ -439,7 +439,7 @@ def plan_sweep(scenario: str | Path | None, grids: Sequence[str], sets: Sequence
         points.append((values, scn))
 
     # The plant FMU(s): one per distinct structure, built (or taken from the cache) here, once.
-    from cosim.run import plant_fmu_path
+    from cosim.assembly import plant_fmu_path
 
     by_structure: dict[tuple[Any, ...], str] = {}
     plants: dict[str, Plant] = {}

@@ -125,12 +125,12 @@ def worker_loop(scn: Scenario, path: Path) -> Any:
 
     Points of a sweep over plant parameters (``object.m``, ``arm1.c[3]``)
     differ only in the plant's start values: the loop built for the first
-    point is reused, with the new values (:func:`cosim.run.with_plant_parameters`);
+    point is reused, with the new values (:func:`cosim.assembly.with_plant_parameters`);
     ``Master.run`` resets the blocks and initializes the plant anew at the start of
     every run, so a run does not see its predecessor. Any other difference
     (a gain, the step, the controller) builds a new loop, which replaces the kept one.
     """
-    from cosim.run import assemble, with_plant_parameters
+    from cosim.assembly import assemble, with_plant_parameters
 
     key = _loop_key(scn, path)
     kept = getattr(_WORKER_LOOP, "kept", None)

@@ -266,7 +266,7 @@ def block_model(kind: str, scenario: Any) -> BlockModel:
         raise BlockModelError(f"kind: expected one of {', '.join(BLOCK_KINDS)}, got {kind!r}")
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario: expected a cosim.scenario.Scenario, got {type(scenario).__name__}")
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     configs = block_configs(scenario)
     builders = {"controller": controller_model, "trajectory": trajectory_model}

@@ -118,7 +118,7 @@ def record_closed_loop(scenario: str, stop: float) -> dict[str, Any]:
     Gauss-Seidel ordering every source runs before the block at the same step, so its row-``k`` value is
     what the block read).
     """
-    from cosim.run import assemble
+    from cosim.assembly import assemble
     from cosim.scenario import load
 
     scn = load(scenario, {"simulation": {"stop": stop}, "output": {"interval": 0.0}})

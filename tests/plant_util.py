@@ -107,8 +107,9 @@ def run_fmu(
 
 def closed_loop_summary(scn, controller: str | None = None) -> dict:
     """Run ``scn`` (without its baseline, writing nothing) and return its summary metrics."""
+    from cosim.assembly import assemble, plant_fmu_path
     from cosim.metrics import summarize
-    from cosim.run import assemble, metric_spec, plant_fmu_path, run_assembly
+    from cosim.run import metric_spec, run_assembly
 
     kind = controller or scn.data["controller"]["type"]
     asm = assemble(scn, kind, plant_fmu_path(scn))

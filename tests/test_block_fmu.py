@@ -313,7 +313,7 @@ def test_tuned_parameters_match_a_python_block_with_that_configuration(recording
     from controllers.dsmc import DsmcController
     from controllers.load_estimation import LoadEstimator
     from controllers.trajectory import TrajectoryBlock
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     rec = recordings("paper-estimated")
     configs = block_configs(rec["scenario"])
@@ -347,7 +347,7 @@ def test_tuned_parameters_match_a_python_block_with_that_configuration(recording
 def test_tunable_parameter_changes_between_steps(recordings, block_fmus):
     """A tunable gain set at a communication point acts from that point on (the controller is memoryless)."""
     from controllers.dsmc import DsmcController
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     rec = recordings("paper-estimated")
     gains = block_configs(rec["scenario"]).gains
@@ -374,7 +374,7 @@ def test_tunable_parameter_changes_between_steps(recordings, block_fmus):
 def test_model_based_controller_matches_python_block(recordings, controller):
     """controller.model = "plant" (distributed arms): the FMU of the model-based law, driven by recorded inputs."""
     from controllers.model_based import ModelBasedConventionalController, ModelBasedDsmcController
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     scn = load("paper", {"plant": {"arm_model": "distributed"}, "controller": {"type": controller}})
     configs = block_configs(scn)
@@ -401,7 +401,7 @@ def test_model_based_controller_matches_python_block(recordings, controller):
 def test_force_fmu_infeasible_demands_and_retry(recordings, block_fmus, fmi):
     """Infeasible demands between feasible ones: the status, the cleared warm start and the cold retry as in Python."""
     from controllers.force_distribution import ForceDistribution
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     rec = recordings("paper-estimated")
     u = rec["blocks"]["force"]["u"][:300].copy()

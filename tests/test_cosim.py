@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from controllers.block import Block
+from cosim.assembly import assemble
 from cosim.master import Connection, Master, WiringError
 from cosim.recorder import read_results_csv
-from cosim.run import assemble
 from cosim.scenario import ScenarioError, load, parse_set
 
 ROOT = Path(__file__).resolve().parents[1]

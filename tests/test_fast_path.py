@@ -25,8 +25,9 @@ from controllers.dsmc import DsmcController, casadi_law
 from controllers.force_distribution import ForceDistribution, Status
 from controllers.load_estimation import FREE_FALL_FRACTION, LoadEstimator
 from controllers.trajectory import TrajectoryBlock, parameter_vector
+from cosim.assembly import CONTROLLER, FORCE, LOAD, TRAJECTORY, assemble
 from cosim.master import Master
-from cosim.run import CONTROLLER, FORCE, LOAD, TRAJECTORY, assemble, divergence_check
+from cosim.run import divergence_check
 from cosim.scenario import load
 
 Step = Callable[[float, np.ndarray], np.ndarray]

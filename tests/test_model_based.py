@@ -159,7 +159,7 @@ def test_derived_defaults_follow_the_arm_model() -> None:
 
 
 def test_arm_scales_reach_the_plant_and_not_the_controller() -> None:
-    from cosim.run import block_configs, plant_parameters
+    from cosim.assembly import block_configs, plant_parameters
 
     scn = load(overrides={"plant": {"arm_model": "distributed", "arm_mass_scale": 1.2, "arm_damping_scale": 0.8}})
     cfg = block_configs(scn)
@@ -174,7 +174,8 @@ def test_arm_scales_reach_the_plant_and_not_the_controller() -> None:
 @pytest.mark.slow
 def test_distributed_closed_loop_holds_the_object(tmp_path) -> None:
     """Model (1) in closed loop with the model-based DSMC, element masses 20 % off, 1.4 kg."""
-    from cosim.run import assemble, run_assembly
+    from cosim.assembly import assemble
+    from cosim.run import run_assembly
 
     scn = load(overrides={"plant": {"arm_model": "distributed", "arm_mass_scale": 0.8,
                                     "parameters": {"object.m": 1.4}},
@@ -191,7 +192,7 @@ def test_distributed_closed_loop_holds_the_object(tmp_path) -> None:
 def test_linearized_distributed_loop_is_stable_on_its_solution(plant_model) -> None:
     from controllers.stability import fuzzy_sector
     from cosim.analyze import _closed_loop, _per_element_gains
-    from cosim.run import block_configs
+    from cosim.assembly import block_configs
 
     scn = load(overrides={"plant": {"arm_model": "distributed"}, "analysis": {"points_per_cycle": 4,
                                                                              "compare_mu": []}})

@@ -18,9 +18,10 @@ import pytest
 from controllers.block import Block
 from controllers.dsmc import DsmcController
 from cosim import native_loop
+from cosim.assembly import CONTROLLER, FORCE, TRAJECTORY, assemble
 from cosim.master import Connection, Master, WiringError
 from cosim.native_loop import NativeCheck
-from cosim.run import CONTROLLER, FORCE, TRAJECTORY, assemble, divergence_check
+from cosim.run import divergence_check
 from cosim.scenario import load
 
 

@@ -31,7 +31,7 @@ from controllers.trajectory import (
     desired_joint_trajectory,
     forward_kinematics,
 )
-from cosim.run import block_configs
+from cosim.assembly import block_configs
 from cosim.scenario import ScenarioError, builtin_names, load, parse_set
 
 PAPER_BASES = ((0.1, -0.14), (0.3, -0.14))

@@ -16,7 +16,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from cosim.run import assemble, block_configs
+from cosim.assembly import assemble, block_configs
 from cosim.scenario import load
 from cosim.ssp_format import validate_archive
 

@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 import controllers.layout as layout
-import cosim.run as run
+import cosim.assembly as assembly
 from cosim.scenario import load
 
 
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("TENTACLE_COSIM_CACHE", str(tmp_path))
-    run._cached_periodic_start.cache_clear()
+    assembly._cached_periodic_start.cache_clear()
     yield tmp_path
-    run._cached_periodic_start.cache_clear()
+    assembly._cached_periodic_start.cache_clear()
 
 
 @pytest.fixture
@@ -36,9 +36,9 @@ def counted(monkeypatch):
 
 def _paper_trajectory(counted):
     """The paper scenario's trajectory configuration and bends as ``block_configs`` asks for its periodic start."""
-    run._cached_periodic_start.cache_clear()
+    assembly._cached_periodic_start.cache_clear()
     counted.clear()
-    run.block_configs(load("paper"))
+    assembly.block_configs(load("paper"))
     ((cfg, bend),) = counted
     return cfg, bend
 
@@ -50,8 +50,8 @@ def _entries(cache):
 def test_periodic_start_is_stored_once_and_read_back_bit_for_bit(cache, counted):
     cfg, bend = _paper_trajectory(counted)
     counted.clear()  # block_configs computed (and stored) it once
-    run._cached_periodic_start.cache_clear()  # a new process: only the disk entry is left
-    q = run._cached_periodic_start(cfg, bend)
+    assembly._cached_periodic_start.cache_clear()  # a new process: only the disk entry is left
+    q = assembly._cached_periodic_start(cfg, bend)
     assert counted == [] and len(_entries(cache)) == 1
     fresh = layout.periodic_start(cfg, bend)
     assert np.array_equal(q, fresh) and q.shape == (2, 7)
@@ -61,12 +61,12 @@ def test_periodic_start_is_stored_once_and_read_back_bit_for_bit(cache, counted)
                                     {"bend": (1, -1)}])
 def test_a_changed_input_is_computed_not_reused(cache, counted, change):
     cfg, bend = _paper_trajectory(counted)
-    first = run._cached_periodic_start(cfg, bend)
+    first = assembly._cached_periodic_start(cfg, bend)
     counted.clear()
-    run._cached_periodic_start.cache_clear()
+    assembly._cached_periodic_start.cache_clear()
     fields = {k: v for k, v in change.items() if k != "bend"}
     other_cfg, other_bend = replace(cfg, **fields), change.get("bend", bend)
-    other = run._cached_periodic_start(other_cfg, other_bend)
+    other = assembly._cached_periodic_start(other_cfg, other_bend)
     assert counted == [(other_cfg, other_bend)] and len(_entries(cache)) == 2
     assert not np.allclose(other, first)
     assert np.array_equal(other, layout.periodic_start(other_cfg, other_bend))
@@ -74,7 +74,7 @@ def test_a_changed_input_is_computed_not_reused(cache, counted, change):
 
 def test_the_key_covers_every_configuration_field_and_the_code(cache, counted):
     cfg, bend = _paper_trajectory(counted)
-    key = run.periodic_start_key(cfg, bend)
+    key = assembly.periodic_start_key(cfg, bend)
     for name, value in cfg.to_dict().items():
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             bumped = value + 1 if isinstance(value, int) else value * (1 + 1e-15) + 1e-300
@@ -82,9 +82,9 @@ def test_the_key_covers_every_configuration_field_and_the_code(cache, counted):
                 other = replace(cfg, **{name: bumped})
             except ValueError:
                 continue  # out of the field's range
-            assert run.periodic_start_key(other, bend) != key, name
-    assert run.periodic_start_key(cfg, (1, -1)) != key
-    assert set(run._PERIODIC_START_CODE) >= {"controllers.layout", "controllers.trajectory"}
+            assert assembly.periodic_start_key(other, bend) != key, name
+    assert assembly.periodic_start_key(cfg, (1, -1)) != key
+    assert set(assembly._PERIODIC_START_CODE) >= {"controllers.layout", "controllers.trajectory"}
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "wrong shape", "not finite"])
@@ -92,7 +92,7 @@ def test_a_corrupt_or_malformed_entry_is_computed_again(cache, counted, damage, 
     from fmu_plant.cache import record_entry
 
     cfg, bend = _paper_trajectory(counted)
-    want = run._cached_periodic_start(cfg, bend).copy()
+    want = assembly._cached_periodic_start(cfg, bend).copy()
     (entry,) = _entries(cache)
     if damage == "garbage":
         entry.write_bytes(b"\x00\xff not json")
@@ -102,20 +102,20 @@ def test_a_corrupt_or_malformed_entry_is_computed_again(cache, counted, damage, 
         entry.write_text("[[1.0, 2.0]]" if damage == "wrong shape" else str([[1e400] * 7] * 2).replace("inf", "1e400"))
         record_entry(entry)
     counted.clear()
-    run._cached_periodic_start.cache_clear()
-    q = run._cached_periodic_start(cfg, bend)
+    assembly._cached_periodic_start.cache_clear()
+    q = assembly._cached_periodic_start(cfg, bend)
     assert counted == [(cfg, bend)] and np.array_equal(q, want)
     if damage in ("garbage", "truncated"):
         assert "is corrupt" in capsys.readouterr().err
-    run._cached_periodic_start.cache_clear()
+    assembly._cached_periodic_start.cache_clear()
     counted.clear()
-    assert np.array_equal(run._cached_periodic_start(cfg, bend), want) and counted == []  # stored again
+    assert np.array_equal(assembly._cached_periodic_start(cfg, bend), want) and counted == []  # stored again
 
 
 def test_an_unwritable_entry_directory_leaves_the_value_uncached(cache, counted):
     (cache / "layout").write_text("a file where the directory of the entries would go")
     cfg, bend = _paper_trajectory(counted)
-    run._cached_periodic_start.cache_clear()
+    assembly._cached_periodic_start.cache_clear()
     counted.clear()
-    q = run._cached_periodic_start(cfg, bend)
+    q = assembly._cached_periodic_start(cfg, bend)
     assert counted == [(cfg, bend)] and np.array_equal(q, layout.periodic_start(cfg, bend))

@@ -325,12 +325,12 @@ def test_worker_threads_give_the_rows_of_runs_one_after_another(tmp_path, method
 def test_worker_threads_are_primed_each_and_retry_environmental_errors(tmp_path, monkeypatch):
     """Each worker thread has its loop before the runs, one of them the loop the client assembled to warm the
     build cache; an OSError of a run is retried (on a loop built anew), then recorded."""
-    from cosim import run, sweep_cluster
+    from cosim import assembly, sweep_cluster
 
     plan = plan_sweep(None, ["object.m=0.8:1.4:3"], SHORT)
     primed, calls, assembled = [], {}, []
-    real_assemble = run.assemble
-    monkeypatch.setattr(run, "assemble", lambda *a, **k: (assembled.append(1), real_assemble(*a, **k))[1])
+    real_assemble = assembly.assemble
+    monkeypatch.setattr(assembly, "assemble", lambda *a, **k: (assembled.append(1), real_assemble(*a, **k))[1])
     real_prime, real_run = sweep_cluster.prime_worker, sweep_cluster.run_point
 
     def prime(task, data):
@@ -413,7 +413,7 @@ def test_existing_scheduler_runs_the_sweep_on_its_workers(tmp_path, dask_cluster
 
     out = tmp_path / "sweep"
     plan = plan_sweep(None, ["object.m=0.8:1.4:4"], SHORT)  # warms the build cache as the client does
-    from cosim.run import assemble
+    from cosim.assembly import assemble
 
     assemble(plan.points[0].scenario, fmu_path=plan.plants[plan.points[0].plant].path).master.plant.close()
     cache = {p: p.stat().st_mtime_ns for p in cache_root().rglob("*") if p.is_file()}

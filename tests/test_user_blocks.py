@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.run import assemble
+from cosim.assembly import assemble
 from cosim.scenario import ScenarioError, load
 from cosim.user_blocks import UserBlockError
 
