@@ -29,8 +29,9 @@ from pathlib import Path
 
 #: Modules the server imports before it forks any worker: what a sweep worker runs (every worker, local or
 #: remote, imports them when the sweep connects: cosim.sweep_worker.import_toolchain).
-PRELOAD = ("distributed", "numpy", "casadi", "fmpy", "controllers.dsmc", "controllers.force_distribution",
-           "controllers.trajectory", "cosim.metrics", "cosim.assembly", "cosim.run", "cosim.sweep_worker")
+PRELOAD = ("distributed", "numpy", "casadi", "fmpy", "controllers.dsmc", "controllers.force_solvers",
+           "controllers.force_distribution", "controllers.trajectory", "cosim.metrics", "cosim.assembly", "cosim.run",
+           "cosim.sweep_worker")
 
 #: The toolchain's packages, whose sources decide whether a running server is current.
 _PACKAGES = ("cosim", "controllers", "fmu_plant")

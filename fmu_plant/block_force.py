@@ -13,16 +13,8 @@ __all__ = ["force_model", "load_model"]
 
 def force_model(scn: Any, configs: Any) -> BlockModel:
     """The force distribution: the compiled sqpmethod + qrqp solve, its warm start and retry as state."""
-    from controllers.force_distribution import (
-        _INPUT_UNITS,
-        INPUTS,
-        MASS_INPUT,
-        N_PARAMS,
-        _build_problem,
-        compiled_step_function,
-        force_output_names,
-        warm_state_size,
-    )
+    from controllers.force_config import _INPUT_UNITS, INPUTS, MASS_INPUT, N_PARAMS, force_output_names
+    from controllers.force_solvers import _build_problem, compiled_step_function, warm_state_size
 
     cfg = configs.force
     if cfg.method != "compiled":

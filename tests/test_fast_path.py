@@ -53,11 +53,7 @@ def _force(blk: ForceDistribution) -> Step:
     where it does not certify its point the iterative solve; everything around them follows the module docstring
     of force_distribution, independently of compiled_step_function.
     """
-    from controllers.force_distribution import (
-        closed_form_applies,
-        closed_form_solve_function,
-        compiled_solve_function,
-    )
+    from controllers.force_solvers import closed_form_applies, closed_form_solve_function, compiled_solve_function
 
     cfg, n_x, n_g = blk.config, blk.problem.n_x, blk.problem.n_g
     solve = compiled_solve_function(cfg, blk.problem)

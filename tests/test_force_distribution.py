@@ -22,21 +22,18 @@ import pytest
 from scipy.optimize import linprog, nnls
 
 from controllers.block import Block, SignalError
-from controllers.force_distribution import (
+from controllers.force_certificate import _Constants, _kkt_violation, constraint_violation
+from controllers.force_config import (
     DEFAULT_MU,
     INPUTS,
     METHODS,
     ConfigError,
-    ForceDistribution,
     ForceDistributionConfig,
     Status,
-    _Constants,
-    _kkt_violation,
-    closed_form_applies,
-    closed_form_solve_function,
-    constraint_violation,
     force_output_names,
 )
+from controllers.force_distribution import ForceDistribution
+from controllers.force_solvers import closed_form_applies, closed_form_solve_function
 
 SEED = 20240917
 FEAS_TOL = 1e-9
