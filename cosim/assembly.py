@@ -304,7 +304,8 @@ def plant_parameters(scn: Scenario, configs: BlockConfigs) -> dict[str, float]:
 
 
 #: The modules whose code computes the periodic start: a change in any of them makes a new cache entry.
-_PERIODIC_START_CODE = ("controllers.layout", "controllers.trajectory", "controllers.compiled", "fmu_plant.cache")
+_PERIODIC_START_CODE = ("controllers.layout", "controllers.trajectory", "controllers.trajectory_config",
+                        "controllers.kinematics", "controllers.ik", "controllers.compiled", "fmu_plant.cache")
 
 
 @functools.lru_cache(maxsize=16)

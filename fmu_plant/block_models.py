@@ -185,14 +185,9 @@ def _arm_params(arm: Any) -> list[BlockParam]:
 
 def trajectory_model(scn: Any, configs: Any) -> BlockModel:
     """The reference generator: desired object motion, tips and the IK's joint trajectory (state q_d)."""
-    from controllers.trajectory import (
-        _SCALARS,
-        _check_step,
-        default_bases,
-        ik_functions,
-        output_names,
-        output_units,
-    )
+    from controllers.ik import _SCALARS, ik_functions, output_names, output_units
+    from controllers.kinematics import default_bases
+    from controllers.trajectory import _check_step
 
     cfg = configs.trajectory
     dt = _check_step(cfg, _step(scn))

@@ -84,7 +84,10 @@ def test_the_key_covers_every_configuration_field_and_the_code(cache, counted):
                 continue  # out of the field's range
             assert assembly.periodic_start_key(other, bend) != key, name
     assert assembly.periodic_start_key(cfg, (1, -1)) != key
-    assert set(assembly._PERIODIC_START_CODE) >= {"controllers.layout", "controllers.trajectory"}
+    # the modules of the solve: the layout's search, the trajectory's configuration, kinematics and IK
+    assert set(assembly._PERIODIC_START_CODE) >= {"controllers.layout", "controllers.trajectory",
+                                                  "controllers.trajectory_config", "controllers.kinematics",
+                                                  "controllers.ik", "controllers.compiled"}
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "wrong shape", "not finite"])
