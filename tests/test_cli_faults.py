@@ -458,11 +458,13 @@ def test_unreachable_scheduler_says_connecting_and_fails_within_the_timeout(tmp_
 @pytest.mark.parametrize("local_workers", ["threads", "processes"])
 def test_interrupted_sweep_prints_one_line_and_resumes(tmp_path, local_workers):
     out = tmp_path / "s"
-    args = ["sweep", "--grid", "object.m=0.8:1.4:4", "--set", "simulation.stop=6", "--set",
+    # 8 points: after the first, the other 7 take longer than the signal takes to land, also on a loaded host
+    # (with 4, the sweep once ended before the interrupt)
+    args = ["sweep", "--grid", "object.m=0.8:1.4:8", "--set", "simulation.stop=6", "--set",
             "controller.compare_conventional=false", "--workers", "2", "--local-workers", local_workers,
             "--out", str(out), "--no-figure"]
     run = Running(*args, group=True)
-    run.wait_for("sweep 1/4")
+    run.wait_for("sweep 1/8")
     os.killpg(run.proc.pid, signal.SIGINT)  # as Ctrl-C does: the whole process group, workers included
     rc, err = run.finish()
     assert rc == 130 and "Traceback" not in err, err

@@ -512,6 +512,7 @@ def test_figure_workers_end_when_their_parent_is_killed(tmp_path):
     time.sleep(0.5)  # the busy worker is in its sleep
     parent.send_signal(signal.SIGKILL)
     parent.wait(10)
+    parent.stdout.close()
     end = time.monotonic() + 10
 
     def alive(pid: int) -> bool:
