@@ -21,7 +21,10 @@ workers after the last run); the whole command's wall time (interpreter start, i
 sweep, table); and the throughput the machine offers to that many concurrent
 processes right now (a shared machine offers less than its CPU count), for a
 pure-Python loop (``available``) and for sweep points run by plain processes
-without Dask (``ceiling``: what the cores give this workload). It checks that
+without Dask (``ceiling``: what the cores give this workload); and the speed-up of
+the same points on that many plain threads of this process, from ready loops,
+without Dask or any start-up (``threads``: what any scheduler of the local worker
+threads can reach at best, the sweep's own switch interval set). It checks that
 both sides give the same metrics. The FMU and the controllers' C come from the
 build cache (warmed before timing), so neither side compiles.
 
@@ -121,6 +124,44 @@ def sequential(plan) -> tuple[float, list[dict]]:
     return time.perf_counter() - started, rows
 
 
+def plain_threads(plan, workers: int) -> float:
+    """Wall seconds of the points of ``plan`` on ``workers`` plain threads of this process, each from a ready loop.
+
+    The code of a sweep's worker threads (:func:`cosim.sweep_worker.run_point`, each thread
+    keeping its loop) without Dask and without the start-up: every thread assembles its loop
+    and runs one point before the timing. The interpreter's switch interval is the one a local
+    sweep sets while its points run.
+    """
+    import sys
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cosim.sweep_cluster import SWITCH_INTERVAL_S
+    from cosim.sweep_worker import point_task, prime_worker, run_point
+
+    tasks = [(point_task(plan, p), plan.plants[p.plant].data) for p in plan.points]
+    barrier = threading.Barrier(workers)
+
+    def prime(_: int) -> None:
+        barrier.wait()  # one on each thread
+        prime_worker(*tasks[0])
+        run_point(*tasks[0])
+
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(prime, range(workers)))
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        try:
+            started = time.perf_counter()
+            rows = list(pool.map(lambda task: run_point(*task), tasks))
+            wall = time.perf_counter() - started
+        finally:
+            sys.setswitchinterval(previous)
+    if any(row["status"] != "ok" for row in rows):
+        raise RuntimeError("plain threads: a run did not complete")
+    return wall
+
+
 def cli_sweep(grid: str, sets: list[str], workers: int, local_workers: str) -> tuple[float, dict, list[dict]]:
     """Run ``tentacle-cosim sweep`` in a new process: (its wall seconds, its sweep.json, its rows)."""
     import json
@@ -176,7 +217,8 @@ def main() -> None:
     stop = float(first.scenario.data["simulation"]["stop"])
     print(f"mass sweep: {len(plan.points)} points of {stop:.3f} s simulated (1 ms steps), DSMC only; "
           f"{os.cpu_count()} CPUs on this machine, load average {os.getloadavg()[0]:.2f}")
-    print(f"  {'':>3} {'available':>9} {'ceiling':>7} {'sequential':>10} {'sweep':>6} {'start-up':>8} {'runs':>5} "
+    print(f"  {'':>3} {'available':>9} {'ceiling':>7} {'threads':>7} {'sequential':>10} {'sweep':>6} {'start-up':>8} "
+          f"{'runs':>5} "
           f"{'shutdown':>8} {'speed-up':>8} {'w/o s-u':>7} {'w/o both':>8} {'command':>7} {'one run':>7} "
           f"{'(worker)':>8}")
     cli_sweep(grid, sets, args.workers, args.local_workers)  # untimed: fills the commands' bytecode cache
@@ -187,6 +229,7 @@ def main() -> None:
         before = effective_cores(args.workers)
         ceiling = workload_ceiling(plan, args.workers)
         seq_wall, seq_rows = sequential(plan)
+        threads = seq_wall / plain_threads(plan, args.workers)
         command_wall, sweep, rows = cli_sweep(grid, sets, args.workers, args.local_workers)
         if sweep["counts"]["ok"] != len(plan.points):
             raise RuntimeError(f"sweep: expected every run ok, got {sweep['counts']}")
@@ -194,12 +237,13 @@ def main() -> None:
         wall, startup, shutdown = sweep["wall_time_s"], sweep["startup_s"], sweep["shutdown_s"]
         compute = wall - startup - shutdown
         x = {"e2e": seq_wall / wall, "no_startup": seq_wall / (wall - startup), "no_both": seq_wall / compute,
-             "cores": cores, "quiet": cores >= 0.85 * ideal, "ceiling": ceiling, "startup": startup,
+             "cores": cores, "quiet": cores >= 0.85 * ideal, "ceiling": ceiling, "threads": threads,
+             "startup": startup,
              "seq_run": statistics.median(row["wall_time_s"] for row in seq_rows),
              "sweep_run": statistics.median(row["wall_time_s"] for row in rows)}
         results.append(x)
         cluster = sweep["cluster"]
-        print(f"  {'#' + str(r + 1):>3} {cores:8.2f}x {ceiling:6.2f}x {seq_wall:9.2f}s {wall:5.2f}s "
+        print(f"  {'#' + str(r + 1):>3} {cores:8.2f}x {ceiling:6.2f}x {threads:6.2f}x {seq_wall:9.2f}s {wall:5.2f}s "
               f"{startup:7.2f}s {compute:4.2f}s {shutdown:7.2f}s {x['e2e']:7.2f}x {x['no_startup']:6.2f}x "
               f"{x['no_both']:7.2f}x {command_wall:6.2f}s {x['seq_run']:6.3f}s {x['sweep_run']:7.3f}s"
               + ("" if x["quiet"] else "  (machine shared: contended)"))
@@ -215,12 +259,15 @@ def main() -> None:
         print(f"  median over {label} ({len(kept)}) on a {cluster}: {med['e2e']:.2f}x end "
               f"to end, {med['no_startup']:.2f}x without the cluster's start-up ({med['startup']:.2f} s), "
               f"{med['no_both']:.2f}x without start-up and shutdown; {med['cores']:.2f}x available, "
-              f"{med['ceiling']:.2f}x ceiling of this workload; one run {med['seq_run']:.3f} s in this process, "
+              f"{med['ceiling']:.2f}x ceiling of this workload, {med['threads']:.2f}x on plain threads; "
+              f"one run {med['seq_run']:.3f} s in this process, "
               f"{med['sweep_run']:.3f} s in a worker")
     print("  (available: the throughput of that many concurrent CPU-bound processes against one, the lower of "
           "the measures just before and after the pair; below the CPU count when the machine is shared.\n"
           "   ceiling: the same for that many plain processes running sweep points (no Dask): what the cores "
           "give this workload, which competes for what they share.\n"
+          "   threads: the same points on that many plain threads of this process, from ready loops, no Dask, no "
+          "start-up: the most a sweep on local worker threads can reach here.\n"
           "   sweep, start-up, runs, shutdown: from the command's sweep.json; command: the whole command)")
 
 
