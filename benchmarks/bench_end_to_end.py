@@ -40,6 +40,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from cosim.rendering import usable_cores
+
 PHASES = ("build", "simulation", "metrics", "csv", "figures")  # figures: with the animation
 
 
@@ -122,7 +124,7 @@ def main() -> None:
           f"{med(bare_sims):.2f} s (alone on the cores), ratio "
           f"{med([t / s for t, s in zip(bare_totals, bare_sims, strict=True)]):.2f}; the full command over those: "
           f"{med([t / s for t, s in zip(totals, bare_sims, strict=True)]):.2f}")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = usable_cores()
     floor = [max(c / cores, b) / s for c, b, s in zip(cpus, bare_totals, sims, strict=True)]
     print(f"  CPU (the command and every process it started): {med(cpus):.2f} s, {med(bare_cpus):.2f} s without "
           f"figures, so the figures take {med([c - b for c, b in zip(cpus, bare_cpus, strict=True)]):.2f} s; "

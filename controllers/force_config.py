@@ -126,7 +126,7 @@ class ForceDistributionConfig:
         The ``C^j`` of eq. (7), shape ``(k, 2)``; required with
         ``objective='linear'`` and rejected otherwise.
     method : {'sqp', 'ipopt', 'compiled'}
-        Solver path (see the module docstring).
+        Solver path (see the docstring of :mod:`controllers.force_distribution`).
     feas_tol : float
         Absolute tolerance of the independent feasibility check (N, N m).
     opt_tol : float

@@ -381,7 +381,7 @@ def compiled_step_function(config: ForceDistributionConfig, problem: _Problem | 
     ``p`` is the demand ``(phi, xdd, zdd, phidd, m, J)``, ``s`` the warm start
     (the last optimum's ``x``, ``lam_x``, ``lam_g``, and ``is_warm``; zeros: a cold
     start), ``tol = (feas_tol, opt_tol)``. ``y = [forces, status]`` and
-    ``s_next`` as in the module docstring: the state keeps an optimum only (when
+    ``s_next`` as in :mod:`controllers.force_distribution`: the state keeps an optimum only (when
     ``config.warm_start``), non-finite forces of a failed solve are zeros.
 
     Where :func:`closed_form_applies`, the closed-form solve comes first and the

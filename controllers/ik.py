@@ -30,7 +30,7 @@ _IDX = {name: i for i, name in enumerate(_SCALARS)}
 # CasADi functions
 # ---------------------------------------------------------------------------
 def output_names(n_arms: int, n_segments: int) -> tuple[str, ...]:
-    """Block output names in order (see the module docstring)."""
+    """Block output names in order (see the docstring of :mod:`controllers.trajectory`)."""
     tips = tuple(
         f"arm{j}.tip_d.{c}" for j in range(1, n_arms + 1) for c in ("x", "z")
     )

@@ -203,7 +203,7 @@ def analyze_element(
     Parameters
     ----------
     m, c, sigma, h : float
-        Element parameters (see the module docstring).
+        Element parameters (see the docstring of :mod:`controllers.stability`).
     gains : Mapping[str, float]
         Gain levels by name, e.g. ``{"k_conv": 0.5, "v1": 0.5, "v2": 10}``. The
         least gain of (23) is added as ``"least_k"``.

@@ -29,7 +29,7 @@ OBJECT_SIGNALS: tuple[str, ...] = (
 )
 _OBJECT_UNITS = ("m", "m", "rad", "m/s", "m/s", "rad/s", "m/s2", "m/s2", "rad/s2")
 
-#: The paper's ellipse with the project's amplitude ``a`` (see the module docstring).
+#: The paper's ellipse with the project's amplitude ``a`` (see the docstring of :mod:`controllers.trajectory`).
 PAPER_SCENARIO_A_M = 0.03
 
 
@@ -118,7 +118,7 @@ class TrajectoryConfig:
         Centre of the ellipse (m).
     a, b : float
         Horizontal and vertical semi-axes (m, >= 0). The paper's ``a = 0.3`` is
-        out of reach (module docstring); the default is 0.03.
+        out of reach (docstring of :mod:`controllers.trajectory`); the default is 0.03.
     omega : float
         Angular rate (rad/s, >= 0).
     t0 : float

@@ -244,8 +244,6 @@ def warm_up_figure_server() -> None:
                optimize=False, transparency=1)
 
 
-
-
 def _ready() -> bool:
     return True
 
